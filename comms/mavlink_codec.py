@@ -26,6 +26,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as _mav
 
+from comms.mavlink_wire import Layout, frame_msg_id
 from runtime.signals import Measurement, Setpoint
 
 PLANT_COMPONENT = _mav.MAV_COMP_ID_AUTOPILOT1            # 1
@@ -76,7 +77,7 @@ def _ms_from_us(t_us: int) -> int:
     return ms
 
 
-# ---- message builders (pure: no state, no sequence number) ---------------------
+# ---- message builders through pymavlink (the reference for MavlinkCodec's framing)
 
 def _setpoint_msg(sp: Setpoint, target_system: int) -> Any:
     return _mav.MAVLink_set_position_target_local_ned_message(
@@ -108,27 +109,56 @@ def setpoint_from_msg(msg: Any) -> Setpoint:
     velocity + yaw-rate command this vehicle can follow (vy is ignored: no sway actuation)."""
     if msg.get_type() != "SET_POSITION_TARGET_LOCAL_NED":
         raise ValueError(f"not a setpoint: {msg.get_type()}")
-    if msg.coordinate_frame not in _BODY_VELOCITY_FRAMES:
-        raise ValueError(f"unsupported coordinate_frame {msg.coordinate_frame}")
-    mask = msg.type_mask
+    return _setpoint(msg.time_boot_ms, msg.vx, msg.yaw_rate, msg.type_mask, msg.coordinate_frame)
+
+
+def _setpoint(time_boot_ms: int, vx: float, yaw_rate: float, mask: int, frame: int) -> Setpoint:
+    if frame not in _BODY_VELOCITY_FRAMES:
+        raise ValueError(f"unsupported coordinate_frame {frame}")
     if mask & _MASK_MUST_USE or (mask & _MASK_MUST_IGNORE) != _MASK_MUST_IGNORE \
             or mask & _mav.POSITION_TARGET_TYPEMASK_FORCE_SET:
         raise ValueError(f"unsupported type_mask {mask}")
-    if not (math.isfinite(msg.vx) and math.isfinite(msg.yaw_rate)):
+    if not (math.isfinite(vx) and math.isfinite(yaw_rate)):
         raise ValueError("non-finite setpoint")
-    return Setpoint(msg.time_boot_ms * 1000, msg.vx, msg.yaw_rate)  # [ms] -> [us]
+    return Setpoint(time_boot_ms * 1000, vx, yaw_rate)  # [ms] -> [us]
 
 
 def measurement_from_msg(msg: Any) -> Measurement:
     """ODOMETRY (LOCAL_NED / BODY_FRD) -> Measurement; ValueError otherwise."""
     if msg.get_type() != "ODOMETRY":
         raise ValueError(f"not a measurement: {msg.get_type()}")
-    if msg.frame_id != _mav.MAV_FRAME_LOCAL_NED or msg.child_frame_id != _mav.MAV_FRAME_BODY_FRD:
-        raise ValueError(f"unsupported frames {msg.frame_id}/{msg.child_frame_id}")
-    out = Measurement(msg.time_usec, msg.x, msg.y, _heading_from_q(msg.q), msg.vx, msg.yawspeed)
+    return _measurement(msg.time_usec, msg.x, msg.y, msg.q, msg.vx, msg.yawspeed,
+                        msg.frame_id, msg.child_frame_id)
+
+
+def _measurement(time_usec: int, x: float, y: float, q: Any, vx: float, yawspeed: float,
+                 frame_id: int, child_frame_id: int) -> Measurement:
+    if frame_id != _mav.MAV_FRAME_LOCAL_NED or child_frame_id != _mav.MAV_FRAME_BODY_FRD:
+        raise ValueError(f"unsupported frames {frame_id}/{child_frame_id}")
+    out = Measurement(time_usec, x, y, _heading_from_q(q), vx, yawspeed)
     if not all(math.isfinite(v) for v in out[1:]):
         raise ValueError("non-finite measurement")
     return out
+
+
+# ---- the per-tick pair at C speed (comms/mavlink_wire.py) -------------------------
+
+def _layout(cls: Any) -> Layout:
+    return Layout(cls.id, cls.crc_extra, cls.unpacker.format)
+
+
+_ODOMETRY = _layout(_mav.MAVLink_odometry_message)
+_SETPOINT = _layout(_mav.MAVLink_set_position_target_local_ned_message)
+# wire (struct) order of the fields read back; the layouts are asserted equal to
+# pymavlink's in tests/test_mavlink_wire.py
+assert _mav.MAVLink_odometry_message.ordered_fieldnames[:6] == [
+    "time_usec", "x", "y", "z", "q", "vx"] and _ODOMETRY.size == 233
+assert _mav.MAVLink_set_position_target_local_ned_message.ordered_fieldnames == [
+    "time_boot_ms", "x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate",
+    "type_mask", "target_system", "target_component", "coordinate_frame"]
+_ODOM_TIME, _ODOM_X, _ODOM_Y, _ODOM_Q, _ODOM_VX, _ODOM_YAWSPEED = 0, 1, 2, slice(4, 8), 8, 13
+_ODOM_FRAME, _ODOM_CHILD = 56, 57  # after 14 scalars/quaternion and 2 x 21 covariances
+_FAST = {"ODOMETRY": _ODOMETRY, "SET_POSITION_TARGET_LOCAL_NED": _SETPOINT}
 
 
 # ---- quantization: what the receiver would see ----------------------------------
@@ -216,11 +246,36 @@ class MavlinkCodec:
         self.mav.send(msg)
         return self._sink.last
 
+    def _frame(self, layout: Layout, *fields) -> bytes:
+        """Frame without pymavlink, in its sequence (the bytes pymavlink would send)."""
+        mav = self.mav
+        packet = layout.frame(mav.seq, self.system_id, self.component_id, *fields)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(packet)
+        return packet
+
     def encode_setpoint(self, sp: Setpoint, target_system: int) -> bytes:
-        return self._send(_setpoint_msg(sp, target_system))
+        """SET_POSITION_TARGET_LOCAL_NED; byte-equal to ``_setpoint_msg`` through pymavlink."""
+        return self._frame(_SETPOINT, _ms_from_us(sp.t_us), 0.0, 0.0, 0.0,  # position: ignored
+                           float(sp.surge_mps), 0.0, 0.0,     # vx = u_d [m/s] (body), vy = 0, vz
+                           0.0, 0.0, 0.0, 0.0,                # acceleration, yaw: ignored
+                           float(sp.yaw_rate_rps),            # yaw_rate = r_d [rad/s]
+                           SETPOINT_TYPE_MASK, target_system, PLANT_COMPONENT, SETPOINT_FRAME)
 
     def encode_measurement(self, m: Measurement) -> bytes:
-        return self._send(_odometry_msg(m))
+        """ODOMETRY; byte-equal to ``_odometry_msg`` through pymavlink."""
+        t_us = int(m.t_us)
+        if t_us < 0:
+            raise ValueError(f"negative time {t_us} us")
+        half = 0.5 * wrap_pi(m.heading_rad)  # roll = pitch = 0: q = [cos(psi/2), 0, 0, sin(psi/2)]
+        return self._frame(_ODOMETRY, t_us, float(m.x_m), float(m.y_m), 0.0,
+                           math.cos(half), 0.0, 0.0, math.sin(half),
+                           float(m.surge_mps), _NAN, 0.0,     # vy = NaN: sway not measured
+                           0.0, 0.0, float(m.yaw_rate_rps),
+                           *_COV_UNKNOWN, *_COV_UNKNOWN,
+                           _mav.MAV_FRAME_LOCAL_NED, _mav.MAV_FRAME_BODY_FRD,
+                           0, _mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
 
     def encode_heartbeat(self, mav_type: int | str, is_plant: bool) -> bytes:
         """Plant: the vehicle (mav_type), generic autopilot, armed, guided. Otherwise the
@@ -278,7 +333,8 @@ class MavlinkReceiver:
     a ground station at 255) are dropped as wrong_system.
     """
 
-    def __init__(self, expected_system: int | None = None, wanted: frozenset[str] | None = None):
+    def __init__(self, expected_system: int | None = None, wanted: frozenset[str] | None = None,
+                 fast: bool = True):
         self.expected_system = expected_system
         # Message types worth a full parse; a whole MAVLink 2 datagram of another type
         # is counted as ignored from its header alone (pymavlink's pure-Python parse
@@ -288,6 +344,10 @@ class MavlinkReceiver:
         self.counters: Counter[str] = Counter()
         self.ignored_types: Counter[str] = Counter()
         self.last_heartbeat: Any = None
+        # fast=False sends every datagram through pymavlink: the reference the fast
+        # path is tested against
+        self._fast = {layout.msg_id: layout for name, layout in _FAST.items()
+                      if fast and (wanted is None or name in wanted)}
         self._new_parser()
 
     def _new_parser(self) -> None:
@@ -352,9 +412,40 @@ class MavlinkReceiver:
         return None
 
     def feed_signals(self, datagram: bytes) -> list[Measurement | Setpoint]:
+        layout = self._fast.get(frame_msg_id(datagram))
+        if layout is not None:
+            fields = layout.unframe(datagram)
+            if fields is not None:
+                return self._fast_signal(datagram, layout, fields)
         out = []
         for msg in self.feed(datagram):
             sig = self.to_signal(msg)
             if sig is not None:
                 out.append(sig)
         return out
+
+    def _fast_signal(self, datagram: bytes, layout: Layout, f: tuple) -> list:
+        """``feed_signals`` of one intact frame of the per-tick pair, unpacked without
+        pymavlink: the same signal, counters and rules as the general path."""
+        c = self.counters
+        c["datagrams"] += 1
+        if self.expected_system is not None and datagram[5] != self.expected_system:  # sysid
+            c["wrong_system"] += 1
+            return []
+        c["messages"] += 1
+        try:
+            if layout is _ODOMETRY:
+                sig: Measurement | Setpoint = _measurement(
+                    f[_ODOM_TIME], f[_ODOM_X], f[_ODOM_Y], f[_ODOM_Q], f[_ODOM_VX],
+                    f[_ODOM_YAWSPEED], f[_ODOM_FRAME], f[_ODOM_CHILD])
+                c["measurement"] += 1
+                return [sig]
+            if f[13] not in (0, self.expected_system or f[13]) or f[14] not in (0, PLANT_COMPONENT):
+                c["wrong_target"] += 1   # target_system, target_component
+                return []
+            sig = _setpoint(f[0], f[4], f[11], f[12], f[15])  # time, vx, yaw_rate, mask, frame
+            c["setpoint"] += 1
+            return [sig]
+        except ValueError:
+            c["unsupported"] += 1
+            return []

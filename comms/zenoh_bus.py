@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
 import re
 import threading
@@ -44,7 +45,17 @@ from collections import Counter
 from collections.abc import Iterable
 from typing import NamedTuple
 
-import zenoh
+#: Zenoh's tokio runtimes: by default rx, tx, net and acc each get their own worker
+#: threads, so one sample crosses several threads in each process. Handing them all
+#: over to the one ``app`` runtime halves the context switches of a lockstep run
+#: (measured: 44 -> 23 per tick for 7 processes) and cuts the barrier's wall time
+#: by about a third. Read once, when the first session opens; set ZENOH_RUNTIME
+#: yourself to override.
+ZENOH_RUNTIME = "(rx: (handover: app), tx: (handover: app), net: (handover: app), " \
+                "acc: (handover: app))"
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+
+import zenoh  # noqa: E402 - after ZENOH_RUNTIME is set
 
 PREFIX = "cpf"
 MODES = ("router", "client")
@@ -198,6 +209,14 @@ def zenoh_config(mode: str, listen: str | Iterable[str] = (),
     put("scouting/multicast/enabled", False)
     put("scouting/gossip/enabled", False)
     put("scouting/delay", 0)
+    # Low-latency unicast transport: a put is written to the link on the caller's
+    # thread, no batching / TX queue task (messages here are 36 bytes, far below the
+    # no-fragmentation limit). It needs QoS off on both ends: one priority, so the
+    # order of everything a session sends is kept (lockstep marks after data).
+    # Every session of this project uses this config; an external Zenoh router
+    # must be configured the same way.
+    put("transport/unicast/lowlatency", True)
+    put("transport/unicast/qos/enabled", False)
     if mode == "router":
         put("listen/timeout_ms", 0)
         put("listen/exit_on_failure", True)

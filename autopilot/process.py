@@ -2,22 +2,27 @@
 
 Reads measurements over MAVLink from its plant (or a real vehicle), gamma messages
 over Zenoh from the router; runs the node; sends setpoints over MAVLink and its
-gamma messages over Zenoh. Lockstep: tick k runs once the router's RELEASE(k)
-(everything due by t_k has been delivered) and measurement k are both in hand;
-then READY(k+1) tells the router this vehicle's messages of tick k are all sent.
+gamma messages over Zenoh. Lockstep (marks on UDP, comms/lockstep_clock.py): tick
+k runs once the router's RELEASE(k, n), the first n payloads of the rx key (all that
+is due by t_k) and measurement k are in hand; then READY(k+1, sent) tells the router
+how many payloads this vehicle has put on its tx key by the end of tick k.
 Real time: each new measurement (the plant's fixed-rate loop) drives a tick.
 """
 from __future__ import annotations
 
 import time
+from collections import Counter
 
 from autopilot.build import autopilot_node
+from comms import lockstep_clock
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
-from comms.messages import ACK, READY, RELEASE, ROUTER_ID, STATE, DecodeError, GammaMessage, InboxFilter, decode, encode
+from comms.mavlink_udp import UdpEndpoint
+from comms.messages import ACK, READY, STATE, DecodeError, GammaMessage, InboxFilter, decode, encode
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
-from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
+from runtime.endpoints import (autopilot_address, autopilot_clock_address, gcs_address,
+                               plant_address, router_clock_address, router_endpoint)
 from runtime.node_io import Stalled, cpu_times, write_rows
 from runtime.process import mark_ready
 from runtime.signals import Measurement, Setpoint
@@ -30,7 +35,7 @@ NAMED_VALUES = (("gamma", 0), ("v_tilde", 2), ("gamma_dot", 1))  # Telemetry ind
 
 
 class AutopilotProcess:
-    def __init__(self, loaded: LoadedScenario, vehicle_id: int, run_dir):
+    def __init__(self, loaded: LoadedScenario, vehicle_id: int, run_dir, mode: str = "lockstep"):
         scn = loaded.scenario
         self.vid, self.run_dir = vehicle_id, run_dir
         self.node = autopilot_node(loaded, vehicle_id)
@@ -46,15 +51,18 @@ class AutopilotProcess:
                                 autopilot_address(scn, vehicle_id), plant_address(scn, vehicle_id),
                                 tlog, scn.mavlink.tlog_epoch_s * 1_000_000, gcs_address(scn),
                                 wanted=frozenset({"ODOMETRY", "HEARTBEAT"}))
+        self.clock = UdpEndpoint(*autopilot_clock_address(scn, vehicle_id),
+                                 *router_clock_address(scn)) if mode == "lockstep" else None
         self.bus = VehicleLink(scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
                                connect_timeout_s=CONNECT_S)
         others = [v.id for v in scn.vehicles if v.id != vehicle_id]
         self.filter = InboxFilter(vehicle_id, others)
         self.rows: list[tuple] = []
         self.estimates: list[tuple] = []
-        self.untagged: list[GammaMessage] = []           # received, RELEASE not yet seen
-        self.due: dict[int, list[GammaMessage]] = {}     # tick -> messages due by then
-        self.released = -1
+        self.arrived: list[GammaMessage | None] = []  # rx payloads not yet taken (None: dropped)
+        self.taken = 0                                # rx payloads handed to ticks so far
+        self.release_counts: dict[int, int] = {}      # tick -> rx payloads due by then (RELEASE)
+        self.clock_rejected: Counter[str] = Counter()
         self.measurements: dict[int, Measurement] = {}
         self.last_setpoint = b""
         self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0}
@@ -62,30 +70,42 @@ class AutopilotProcess:
     def drain_bus(self, timeout_s: float) -> bool:
         payloads = self.bus.receive(timeout_s)
         for payload in payloads:
+            msg = None
             try:
                 msg = decode(payload)
             except DecodeError:
                 self.filter.dropped["malformed"] += 1
-                continue
-            if msg.kind == RELEASE and msg.sender == ROUTER_ID:
-                # what came before RELEASE(j) is due in (t_j-1, t_j]: with lookahead the
-                # router may release tick j before this vehicle has reached it
-                self.due.setdefault(msg.seq, []).extend(self.untagged)
-                self.untagged = []
-                self.released = max(self.released, msg.seq)
-            elif msg.kind in (STATE, ACK) and self.filter.accept(msg):
-                self.untagged.append(msg)
+            if msg is not None and msg.kind not in (STATE, ACK):
+                self.filter.dropped["unexpected_kind"] += 1
+                msg = None
+            self.arrived.append(msg if msg is not None and self.filter.accept(msg) else None)
         return bool(payloads)
+
+    def drain_clock(self, timeout_s: float, k: int) -> bool:
+        datagrams = self.clock.recv(timeout_s)
+        for datagram in datagrams:
+            try:
+                mark = lockstep_clock.decode_mark(datagram)
+            except DecodeError as exc:
+                self.clock_rejected[exc.reason] += 1
+                continue
+            if mark.kind != lockstep_clock.RELEASE or mark.vehicle_id != self.vid:
+                self.clock_rejected["not_for_this_vehicle"] += 1
+            elif mark.tick >= k:  # with lookahead, marks of later ticks come early
+                self.release_counts[mark.tick] = mark.count
+        return bool(datagrams)
+
+    def released(self, k: int) -> bool:
+        """RELEASE(k) and every payload it counts are in."""
+        n = self.release_counts.get(k)
+        return n is not None and self.taken + len(self.arrived) >= n
 
     def take_inbox(self, k: int | None) -> list[GammaMessage]:
         """Messages due by tick k (lockstep), or everything received (k None, real time)."""
-        if k is None:
-            out, self.untagged = self.untagged, []
-            return out
-        out = []
-        for j in sorted(t for t in self.due if t <= k):
-            out += self.due.pop(j)
-        return out
+        n = len(self.arrived) if k is None else self.release_counts.pop(k) - self.taken
+        batch, self.arrived = self.arrived[:n], self.arrived[n:]
+        self.taken += n
+        return [m for m in batch if m is not None]
 
     def drain_mavlink(self, timeout_s: float) -> bool:
         signals = self.port.signals(timeout_s)
@@ -114,7 +134,11 @@ class AutopilotProcess:
             self.port.report(codec.encode_named_float(meas.t_us, "bcasts", self.node.broadcasts))
 
     def ready(self, k: int) -> None:
-        self.bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY)))
+        """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh."""
+        if self.clock is not None:
+            self.clock.send(lockstep_clock.encode_mark(lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, self.bus.sent)))
+        else:
+            self.bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY)))
 
     def wait(self, what: str, done, poll) -> None:
         last = time.monotonic()
@@ -125,9 +149,9 @@ class AutopilotProcess:
                 raise Stalled(f"autopilot {self.vid}: no {what} in {STALL_S:.0f} s")
 
     def poll_release(self, k: int) -> bool:
-        """Wait a little for the router; on silence re-send READY(k) (a READY put
-        before the router's subscription reached this client is lost)."""
-        if self.drain_bus(RESEND_READY_S):
+        """Wait a little for the router's mark; on silence re-send READY(k) (a datagram
+        sent before the router's socket was bound, or a lost mark)."""
+        if self.drain_clock(RESEND_READY_S, k):
             return True
         self.ready(k)
         self.counts["ready_resends"] += 1
@@ -142,24 +166,29 @@ class AutopilotProcess:
 
     def run_lockstep(self) -> dict:
         """Ticks in lockstep; returns where the wall time went (waits vs own work)."""
-        clock = time.perf_counter
+        now = time.perf_counter
         cpu0 = cpu_times()
-        t0 = clock()
+        t0 = now()
         waits = {"release_s": 0.0, "measurement_s": 0.0, "compute_s": 0.0}
+        # the fence: Zenoh delivers this after the rx subscription is known to the
+        # router, and READY(0) counts it, so nothing is released to this vehicle before
+        self.bus.send(encode(GammaMessage(self.vid, 0, 0.0, 0.0, READY)))
         self.ready(0)
         for k in range(self.n_ticks):
-            a = clock()
-            self.wait(f"RELEASE({k}) from the router", lambda: self.released >= k,
+            a = now()
+            self.wait(f"RELEASE({k}) from the router", lambda: k in self.release_counts,
                       lambda: self.poll_release(k))
-            b = clock()
+            self.wait(f"the gamma messages released for tick {k}", lambda: self.released(k),
+                      lambda: self.drain_bus(RESEND_READY_S))
+            b = now()
             self.wait(f"measurement {k} from the plant", lambda: k in self.measurements,
                       self.resend_or_poll)
-            c = clock()
+            c = now()
             self.tick(k, self.measurements.pop(k), self.take_inbox(k))
             waits["release_s"] += b - a
             waits["measurement_s"] += c - b
-            waits["compute_s"] += clock() - c
-        wall = clock() - t0
+            waits["compute_s"] += now() - c
+        wall = now() - t0
         cpu1 = cpu_times()
         self.finish_plant()
         return {"wall_s": wall, "loop_cpu_s": cpu1["user_s"] + cpu1["sys_s"] - cpu0["user_s"]
@@ -201,6 +230,8 @@ class AutopilotProcess:
         stats = {"broadcasts": self.node.broadcasts, "counts": self.counts,
                  "loop_wall_s": (loop_stats or {}).get("wall_s"),
                  "inbox_dropped": dict(self.filter.dropped), "inbox_accepted": self.filter.accepted,
+                 "clock": None if self.clock is None else {**self.clock.counters,
+                                                           "rejected": dict(self.clock_rejected)},
                  "link": self.port.counters(), "loop": loop_stats,
                  "bus": {"sent": self.bus.sent, "received": self.bus.received,
                          "dropped": dict(self.bus.dropped)}}
@@ -210,10 +241,12 @@ class AutopilotProcess:
     def close(self) -> None:
         self.bus.close()
         self.port.close()
+        if self.clock is not None:
+            self.clock.close()
 
 
 def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
-    proc = AutopilotProcess(loaded, vehicle_id, run_dir)
+    proc = AutopilotProcess(loaded, vehicle_id, run_dir, mode)
     try:
         if not proc.bus.wait_connected(CONNECT_S):
             raise Stalled(f"autopilot {vehicle_id}: router not reachable in {CONNECT_S:.0f} s")

@@ -133,6 +133,15 @@ class UdpEndpoint:
         if self.tap is not None:
             self.tap.write(self.tap_clock(), data)  # type: ignore[misc]
 
+    def send_to(self, data: bytes, address: tuple[str, int]) -> None:
+        """One datagram to ``address`` (not the peer; not tapped)."""
+        try:
+            self._sock.sendto(data, address)
+        except ConnectionRefusedError:
+            self.counters["refused"] += 1
+            return
+        self.counters["sent"] += 1
+
     def recv(self, timeout_s: float) -> list[bytes]:
         """Wait at most ``timeout_s`` for the first datagram, then take what is queued."""
         out = self._drain()

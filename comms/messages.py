@@ -11,11 +11,11 @@ refused with reason ``version``.
 - STATE carries a vehicle's gamma; ACK is the "received" reply of the Sec. 4.3
   delay protocols (ack_sender/ack_seq name the message it answers; its ``gamma``
   field carries the time [s] at which the replying end updates its estimate);
-- lockstep control (DESIGN.md section 4), on the same keys as the data so that
-  per-key ordering puts every message of a tick before its mark:
-  READY (vehicle -> router, seq = k): "my messages of tick k-1 are all sent, I am
-  ready for tick k"; RELEASE (router -> vehicle, seq = k, sender 0): "everything
-  due by t_k has been delivered to you".
+- READY (vehicle -> router, seq = k): in real time, "I am at tick k" (the router
+  stops once every vehicle has reached the end); in lockstep, sent once at the start
+  as the fence of comms/lockstep_clock.py (whose own READY / RELEASE marks travel on
+  UDP, not here). RELEASE is reserved (schema v2 kept it): the router refuses it
+  from vehicles and vehicles drop it.
 """
 from __future__ import annotations
 
@@ -29,7 +29,6 @@ SCHEMA_VERSION = 2
 MAGIC = 0x47  # 'G'
 STATE, ACK, READY, RELEASE = 0, 1, 2, 3
 KINDS = (STATE, ACK, READY, RELEASE)
-ROUTER_ID = 0  # sender id of the router's RELEASE marks
 _FORMAT = struct.Struct("<BBBBHHHHIIdd")
 WIRE_SIZE = _FORMAT.size
 MAX_ABS_GAMMA = 1e7  # [m]: far beyond any path; larger is garbage

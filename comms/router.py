@@ -1,19 +1,33 @@
 """The router's logic, transport-agnostic: decode, channel model, lockstep marks.
 
-Lockstep (DESIGN.md section 4): a vehicle sends its gamma messages of tick k-1 and
-then READY(k) on its ``tx`` key. When every vehicle is READY(k), all messages of
-tick k-1 are in, so the router releases every copy due by t_k to its destination,
-then a RELEASE(k) mark to every vehicle on the same ``rx`` key: a vehicle holding
-RELEASE(k) holds everything due to it by t_k.
+Lockstep (DESIGN.md section 4; marks in comms/lockstep_clock.py): a vehicle puts its
+gamma messages of tick k-1 on its ``tx`` key, then sends READY(k, count). Once every
+vehicle is READY(k) and the router holds each one's ``count`` payloads, all messages
+of tick k-1 are in: the router releases every copy due by t_k to its destination,
+then a RELEASE(k, count) mark to every vehicle naming how many payloads it has been
+given so far: a vehicle holding RELEASE(k) and that many payloads holds everything
+due to it by t_k.
 Real time: copies are released when the wall clock reaches their due time.
 """
 from __future__ import annotations
 
 from collections import Counter
+from typing import NamedTuple
 
 from comms.channel import Channel
-from comms.messages import (ACK, READY, RELEASE, ROUTER_ID, STATE, DecodeError, GammaMessage,
-                            decode, decode_truth, encode)
+from comms.lockstep_clock import RELEASE, ClockMark
+from comms.messages import ACK, READY, STATE, DecodeError, decode, decode_truth
+
+
+class Release(NamedTuple):
+    """What the router sends now: gamma payload copies (Zenoh) and clock marks (UDP)."""
+
+    data: list      # (destination id, payload)
+    marks: list     # (destination id, ClockMark RELEASE)
+
+
+def _nothing() -> Release:
+    return Release([], [])
 
 
 class RouterCore:
@@ -28,6 +42,10 @@ class RouterCore:
         self.ready: dict[int, int] = {}
         self.released_tick = -1
         self.rejected: Counter[str] = Counter()
+        self.received: Counter[int] = Counter()    # payloads taken from each tx key
+        self.delivered: Counter[int] = Counter()   # copies given to each rx key
+        self.held: dict[int, tuple[int, int]] = {}  # vehicle -> READY (tick, count) ahead of its data
+        self.marks: dict[int, dict[int, int]] = {i: {} for i in self.ids}  # id -> tick -> count
         # Lookahead: nothing sent after READY(r) is due before t_(r+1) + min delay, so
         # RELEASE(r + L) is safe as soon as every vehicle is READY(r).
         self.lookahead = channel.min_delay_us() // dt_us
@@ -45,65 +63,93 @@ class RouterCore:
             out.update(self.truth[tick])
         return out
 
-    def on_truth(self, vehicle_id: int, payload: bytes, realtime: bool = False):
+    def on_truth(self, vehicle_id: int, payload: bytes, realtime: bool = False) -> Release:
         try:
             tick, x, y = decode_truth(payload)
         except DecodeError as exc:
             self.rejected[f"truth_{exc.reason}"] += 1
-            return []
+            return _nothing()
         self.truth.setdefault(tick, {})[vehicle_id] = (x, y)
         if realtime:
             for old in [t for t in self.truth if t < tick - 1]:
                 del self.truth[old]
-            return []
+            return _nothing()
         return self._release_ready()
 
-    def on_payload(self, vehicle_id: int, payload: bytes,
-                   now_us: int | None = None) -> list[tuple[int, bytes]]:
-        """Handle one payload from ``vehicle_id``; return what to deliver now (lockstep).
+    def on_payload(self, vehicle_id: int, payload: bytes, now_us: int | None = None) -> Release:
+        """Handle one payload from ``vehicle_id``'s tx key (counted whatever it holds).
 
-        ``now_us`` (real time only): the router clock the delay counts from."""
+        ``now_us`` (real time only): the router clock the delay counts from. A READY
+        gamma message is the vehicle's lockstep fence (counted, nothing else); in
+        real time it reports the vehicle's progress."""
+        self.received[vehicle_id] += 1
         try:
             msg = decode(payload)
         except DecodeError as exc:
             self.rejected[exc.reason] += 1
-            return []
+            return self._unhold(vehicle_id)
         if msg.sender != vehicle_id:
             self.rejected["sender_mismatch"] += 1
-            return []
-        if msg.kind in (STATE, ACK):
+        elif msg.kind in (STATE, ACK):
             args = (msg.sender, msg.seq, msg.kind, round(msg.t_send * 1e6), payload, now_us, msg.dst)
             if self.positions_needed and now_us is None:
                 self.deferred.append(args)
             else:
                 self.channel.submit(*args)
-            return []
-        if msg.kind == READY and now_us is not None:
-            self.ready[vehicle_id] = max(msg.seq, self.ready.get(vehicle_id, -1))
-            return []
-        if msg.kind == READY:
-            if msg.seq < self.ready.get(vehicle_id, -1):
-                self.rejected["stale_ready"] += 1
-                return []
-            self.ready[vehicle_id] = msg.seq
-            return self._release_ready()
-        self.rejected["unexpected_kind"] += 1
-        return []
+        elif msg.kind == READY:
+            if now_us is not None:
+                self.ready[vehicle_id] = max(msg.seq, self.ready.get(vehicle_id, -1))
+        else:
+            self.rejected["unexpected_kind"] += 1
+        return self._unhold(vehicle_id)
 
-    def _release_ready(self) -> list[tuple[int, bytes]]:
+    def on_ready(self, vehicle_id: int, tick: int, count: int) -> Release:
+        """Lockstep READY(tick, count) from ``vehicle_id``'s clock socket.
+
+        Acted on once ``count`` payloads from it are in (held until then). A repeated
+        READY(k) is answered with the marks of ticks >= k again (one may have been
+        lost); an older one is counted as stale."""
+        last = self.ready.get(vehicle_id, -1)
+        if tick < last:
+            self.rejected["stale_ready"] += 1
+            return _nothing()
+        if tick == last:
+            return Release([], [(vehicle_id, ClockMark(RELEASE, vehicle_id, t, c))
+                                for t, c in sorted(self.marks[vehicle_id].items()) if t >= tick])
+        if count > self.received[vehicle_id]:
+            if tick >= self.held.get(vehicle_id, (-1, 0))[0]:
+                self.held[vehicle_id] = (tick, count)
+            return _nothing()
+        self.held.pop(vehicle_id, None)
+        self.ready[vehicle_id] = tick
+        marks = self.marks[vehicle_id]
+        for old in [t for t in marks if t < tick]:  # it has had RELEASE(tick - 1)
+            del marks[old]
+        return self._release_ready()
+
+    def _unhold(self, vehicle_id: int) -> Release:
+        held = self.held.get(vehicle_id)
+        if held is not None and self.received[vehicle_id] >= held[1]:
+            return self.on_ready(vehicle_id, *held)
+        return _nothing()
+
+    def _release_ready(self) -> Release:
+        out = _nothing()
         if len(self.ready) < len(self.ids):
-            return []
+            return out
         r = min(self.ready.values())
         if self.positions_needed and not self._schedule_deferred(r):
-            return []
+            return out
         tick = r + self.lookahead
-        out = []
         while self.released_tick < tick:
             self.released_tick += 1
-            t_us = self.released_tick * self.dt_us
-            out += self.channel.release(t_us)
-            mark = encode(GammaMessage(ROUTER_ID, self.released_tick, t_us * 1e-6, 0.0, RELEASE))
-            out += [(i, mark) for i in self.ids]
+            copies = self.channel.release(self.released_tick * self.dt_us)
+            out.data.extend(copies)
+            for dst, _ in copies:
+                self.delivered[dst] += 1
+            for i in self.ids:
+                self.marks[i][self.released_tick] = self.delivered[i]
+                out.marks.append((i, ClockMark(RELEASE, i, self.released_tick, self.delivered[i])))
         return out
 
     def _schedule_deferred(self, r: int) -> bool:

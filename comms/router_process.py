@@ -6,14 +6,20 @@ when. The ledger (``router.jsonl``) and counters go to the run directory at the 
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 
+from collections import Counter
+
 from comms.build import channel_from_scenario, uses_distance
+from comms.lockstep_clock import READY, decode_mark, encode_mark
+from comms.mavlink_udp import UdpEndpoint
+from comms.messages import DecodeError
 from comms.router import RouterCore
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
-from runtime.endpoints import router_endpoint
+from runtime.endpoints import autopilot_clock_address, router_clock_address, router_endpoint
 from runtime.node_io import Stalled, cpu_times
 from runtime.process import mark_ready
 
@@ -21,7 +27,7 @@ STALL_S = 30.0
 
 
 class RouterProcess:
-    def __init__(self, loaded: LoadedScenario, run_dir):
+    def __init__(self, loaded: LoadedScenario, run_dir, mode: str = "lockstep"):
         scn = loaded.scenario
         self.run_dir = run_dir
         self.ids = sorted(v.id for v in scn.vehicles)
@@ -30,29 +36,60 @@ class RouterProcess:
         distance = uses_distance(scn)   # the plants then send their true positions here
         channel = channel_from_scenario(scn)
         self.core = RouterCore(channel, self.ids, self.dt_us, positions_needed=distance)
+        # the clock socket first: a port in use fails before Zenoh opens
+        self.clock = UdpEndpoint(*router_clock_address(scn)) if mode == "lockstep" else None
         self.link = RouterLink(scn.endpoints.fleet, [router_endpoint(scn)], self.ids,
                                truth=distance)
         self.lateness_s: list[float] = []
+        self.clock_peers = {i: autopilot_clock_address(scn, i) for i in self.ids}
+        self.clock_rejected: Counter[str] = Counter()
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
 
     def run_lockstep(self) -> None:
+        """Gamma payloads are handled on Zenoh's thread as they arrive
+        (``handle_in_callbacks``), READY marks on this thread from the clock socket;
+        one lock keeps the core single-threaded. Whichever completes tick k sends
+        what it releases: copies on Zenoh, RELEASE marks on UDP."""
         self.cpu0 = cpu_times()
-        last = time.monotonic()
-        while not self.core.all_ready(self.n_ticks):
-            items = self.link.receive(0.5)
-            if items:
-                last = time.monotonic()
-            elif time.monotonic() - last > STALL_S:
+        done = threading.Event()
+        lock = threading.Lock()
+        progress = [time.monotonic()]
+
+        def send(release) -> None:
+            for dst, out in release.data:
+                self.link.deliver(dst, out)
+            for dst, mark in release.marks:
+                self.clock.send_to(encode_mark(mark), self.clock_peers[dst])
+            progress[0] = time.monotonic()
+            if self.core.all_ready(self.n_ticks):
+                done.set()
+
+        def on_item(item) -> None:   # Zenoh's thread
+            with lock:
+                if isinstance(item, Truth):
+                    send(self.core.on_truth(item.vehicle_id, item.payload))
+                else:
+                    send(self.core.on_payload(*item))
+
+        self.link.handle_in_callbacks(on_item)
+        while not done.is_set():
+            for datagram in self.clock.recv(0.5):
+                try:
+                    mark = decode_mark(datagram)
+                except DecodeError as exc:
+                    self.clock_rejected[exc.reason] += 1
+                    continue
+                if mark.kind != READY or mark.vehicle_id not in self.clock_peers:
+                    self.clock_rejected["not_a_vehicle_ready"] += 1
+                    continue
+                with lock:
+                    send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count))
+            if self.link.handler_error is not None:
+                raise self.link.handler_error
+            if time.monotonic() - progress[0] > STALL_S:
                 missing = [i for i in self.ids if self.core.ready.get(i, -1) < self.n_ticks]
                 raise Stalled(f"router: vehicles {missing} silent for {STALL_S:.0f} s")
-            for item in items:
-                if isinstance(item, Truth):
-                    outs = self.core.on_truth(item.vehicle_id, item.payload)
-                else:
-                    outs = self.core.on_payload(*item)
-                for dst, out in outs:
-                    self.link.deliver(dst, out)
         cpu1 = cpu_times()
         self.loop_cpu_s = cpu1["user_s"] + cpu1["sys_s"] - self.cpu0["user_s"] - self.cpu0["sys_s"]
 
@@ -77,6 +114,11 @@ class RouterProcess:
                 for dst, out in channel.release(due, now_us * 1e-6):
                     self.link.deliver(dst, out)
 
+    def close(self) -> None:
+        self.link.close()
+        if self.clock is not None:
+            self.clock.close()
+
     def finish(self) -> None:
         run_dir = Path(self.run_dir)
         with (run_dir / "router.jsonl").open("w") as f:
@@ -85,6 +127,7 @@ class RouterProcess:
         late = sorted(self.lateness_s)
         stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
+                     clock_rejected=dict(self.clock_rejected),
                      loop_cpu_s=getattr(self, 'loop_cpu_s', None),
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)
         raw = run_dir / "raw"
@@ -93,11 +136,11 @@ class RouterProcess:
 
 
 def main(loaded: LoadedScenario, mode: str, run_dir) -> int:
-    proc = RouterProcess(loaded, run_dir)
+    proc = RouterProcess(loaded, run_dir, mode)
     try:
         mark_ready(run_dir, "router")
         proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish()
     finally:
-        proc.link.close()
+        proc.close()
     return 0

@@ -13,8 +13,8 @@ Key expressions, under one fleet prefix:
 
 Every publisher is reliable, uses ``CongestionControl.BLOCK`` (the default DROP loses
 messages at high rate) and one priority (``Priority.DATA``), so that Zenoh keeps
-the order of everything one session sends: a lockstep mark put on a key after data
-always arrives after that data.
+the order of everything one session sends (a vehicle's lockstep fence, put after
+its subscription is declared, reaches the router after that declaration).
 
 Payloads are opaque bytes here (the codec is ``comms.messages``); the router only
 checks that a sample came in on ``tx/<id>`` of a known vehicle.
@@ -310,8 +310,8 @@ def _drain(q: queue.SimpleQueue, timeout_s: float, wait: bool) -> list:
 
 
 def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    # express: sent at once, not held for batching. Lockstep puts a per-tick barrier
-    # (READY / RELEASE) on these keys, so latency, not throughput, sets the speed.
+    # express: sent at once, not held for batching: latency, not throughput, matters
+    # (a lockstep tick waits for the gamma messages released to it).
     return session.declare_publisher(key, congestion_control=_CONGESTION, express=True,
                                      priority=_PRIORITY, reliability=_RELIABILITY)
 
@@ -427,7 +427,10 @@ class RouterLink(_Link):
         self.dropped_keys: Counter[str] = Counter()
         self.received = 0   # items handed out by receive()
         self.delivered = 0  # payloads put on rx keys
+        self.handler_error: BaseException | None = None
         self._drop_lock = threading.Lock()
+        self._handler_lock = threading.Lock()
+        self._handler = None
         self._tx_ids = {tx_key(fleet, i): i for i in self.vehicle_ids}
         eps = _endpoints(listen_endpoints, "listen", for_connect=False)
         cfg = zenoh_config("router", eps, _endpoints(connect_endpoints, "connect",
@@ -464,7 +467,7 @@ class RouterLink(_Link):
             elif sample.kind != zenoh.SampleKind.PUT:
                 self._drop("delete", key)
             else:
-                self._queue.put((vid, sample.payload.to_bytes()))
+                self._take((vid, sample.payload.to_bytes()))
         except Exception:  # noqa: BLE001 - a callback must not raise into Zenoh
             self._drop("callback_error", "")
 
@@ -476,9 +479,38 @@ class RouterLink(_Link):
             if vid is None:
                 self._drop("unknown_key", str(sample.key_expr))
             else:
-                self._queue.put(Truth(vid, sample.payload.to_bytes()))
+                self._take(Truth(vid, sample.payload.to_bytes()))
         except Exception:  # noqa: BLE001 - a callback must not raise into Zenoh
             self._drop("callback_error", "")
+
+    def _take(self, item) -> None:
+        with self._handler_lock:
+            if self._handler is None:
+                self._queue.put(item)
+                return
+            self.received += 1
+            try:
+                self._handler(item)
+            except BaseException as exc:  # noqa: BLE001 - kept for the owner's thread
+                self.handler_error = exc
+                self._handler = None
+                self._queue.put(_WAKE)
+
+    def handle_in_callbacks(self, handler) -> None:
+        """From now on call ``handler(item)`` for each item right on Zenoh's thread
+        (items queued so far first), instead of queueing them for ``receive``.
+
+        Saves the hand-over to the owner's thread (a wake-up and a GIL switch per
+        sample): the lockstep router answers the last READY of a tick from the
+        thread that read it. Calls are serialized by a lock. A handler that raises
+        is dropped (later items queue again); the exception is kept in
+        ``handler_error`` and wakes a blocked ``receive``.
+        """
+        with self._handler_lock:
+            for item in _drain(self._queue, 0.0, wait=False):
+                self.received += 1
+                handler(item)
+            self._handler = handler
 
     def _drop(self, reason: str, key: str) -> None:
         with self._drop_lock:

@@ -131,7 +131,9 @@ class EndpointsCfg(Section):
     """Where the processes of a run meet. Ports derive from ``base_port`` so a run
     spread over processes (or hosts) needs nothing but this file:
     Zenoh router ``tcp/<router_host>:<base_port>``; plant i listens for MAVLink on
-    UDP ``<plant_host>:<base_port + 10 i>``, autopilot i on ``<autopilot_host>:<base_port + 10 i + 1>``."""
+    UDP ``<plant_host>:<base_port + 10 i>``, autopilot i on ``<autopilot_host>:<base_port + 10 i + 1>``.
+    Lockstep clock marks (UDP): router ``<router_host>:<base_port + 1>``, autopilot i
+    ``<autopilot_host>:<base_port + 10 i + 2>``."""
 
     fleet: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")] = "fleet"  # key prefix cpf/<fleet>
     base_port: Annotated[int, Field(ge=1024, le=62000)] = 17000
@@ -293,7 +295,7 @@ class Scenario(Section):
             raise ValueError(f"coordination.delay_protocol = {c.delay_protocol!r} needs "
                              "mode = 'event' and estimator = 'per_link' (Sec. 4.3: one "
                              "estimator per link)")
-        top = self.endpoints.base_port + 10 * max(ids) + 1
+        top = self.endpoints.base_port + 10 * max(ids) + 2
         if top > 65535:
             raise ValueError(f"endpoints.base_port = {self.endpoints.base_port}: vehicle "
                              f"{max(ids)} would need port {top} > 65535")

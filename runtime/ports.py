@@ -6,9 +6,9 @@ import socket
 
 
 def ports_needed(base: int, ids) -> list[tuple[str, int]]:
-    out = [("tcp", base)]
-    for i in ids:
-        out += [("udp", base + 10 * i), ("udp", base + 10 * i + 1)]
+    out = [("tcp", base), ("udp", base + 1)]             # Zenoh router, lockstep clock
+    for i in ids:                                        # plant, autopilot, its clock
+        out += [("udp", base + 10 * i), ("udp", base + 10 * i + 1), ("udp", base + 10 * i + 2)]
     return out
 
 
@@ -27,7 +27,7 @@ def free_port_base(ids, tries: int = 200, rng: random.Random | None = None) -> i
     """A base whose router and MAVLink ports are all free now (randomized: parallel
     runs rarely try the same base)."""
     rng = rng or random.Random()
-    top = 10 * max(ids) + 2
+    top = 10 * max(ids) + 3
     for _ in range(tries):
         base = rng.randrange(20000, 60000 - top)
         if all(_free(kind, port) for kind, port in ports_needed(base, ids)):

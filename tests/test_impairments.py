@@ -22,7 +22,8 @@ from comms.channel import Channel
 from comms.impairments import (SOUND_SPEED_MPS, BernoulliLoss, DistanceDelay, FixedDelay,
                                GilbertElliottLoss, Link, NoLoss, ScheduledDelay,
                                TruncatedNormalDelay, UniformDelay)
-from comms.messages import READY, RELEASE, ROUTER_ID, STATE, GammaMessage, decode, encode
+from comms.messages import READY, RELEASE, STATE, GammaMessage, decode, encode
+from comms.lockstep_clock import RELEASE as CLOCK_RELEASE
 from comms.router import RouterCore
 from runtime.config import load_scenario
 from runtime.errors import ConfigError
@@ -533,13 +534,14 @@ def test_per_link_streams_independent_of_sender_interleaving(path):
 
 # ---- router under a burst -------------------------------------------------------------
 
-def marks_and_deliveries(stream):
-    """Per vehicle: the sequence of ('R', tick) and ('D', src, seq) in output order."""
-    per = defaultdict(list)
-    for dst, payload in stream:
+def collect(per, release):
+    """Append a Release to per-vehicle streams: ('D', src, seq) copies, ('R', tick, n) marks."""
+    for dst, payload in release.data:
         m = decode(payload)
-        per[dst].append(("R", m.seq) if m.kind == RELEASE else ("D", m.sender, m.seq))
-    return per
+        per[dst].append(("D", m.sender, m.seq))
+    for dst, mark in release.marks:
+        assert (mark.kind, mark.vehicle_id) == (CLOCK_RELEASE, dst)
+        per[dst].append(("R", mark.tick, mark.count))
 
 
 def test_router_burst_lockstep_release_and_lookahead():
@@ -547,50 +549,80 @@ def test_router_burst_lockstep_release_and_lookahead():
     ch = channel_from_scenario(scn)
     router = RouterCore(ch, (1, 2, 3), DT_US)
     assert router.lookahead == 5                    # 0.5 s minimum delay / 0.1 s tick
-    ready = lambda v, k: encode(GammaMessage(v, k, k * 0.1, 0.0, READY))
-    stream = []
+    per = defaultdict(list)
     seq = Counter()
     for v in (1, 2, 3):                             # burst: 500 STATE each in tick 0
         for _ in range(500):
             seq[v] += 1
-            assert router.on_payload(v, encode(GammaMessage(v, seq[v], 0.1, float(seq[v])))) == []
+            assert router.on_payload(v, encode(GammaMessage(v, seq[v], 0.1, float(seq[v])))) == ([], [])
     assert len(ch.ledger) == 500 * 4               # 1 has two neighbours
-    assert router.on_payload(1, ready(1, 1)) == []
-    assert router.on_payload(2, ready(2, 1)) == []  # not everyone is ready: nothing moves
-    out = router.on_payload(3, ready(3, 1))
-    stream += out
-    marks = [decode(p) for _, p in out if decode(p).kind == RELEASE]
-    assert max(m.seq for m in marks) == 1 + router.lookahead       # RELEASE(r + L) on READY(r)
-    assert all(m.sender == ROUTER_ID for m in marks)
-    assert {(d, decode(p).seq) for d, p in out if decode(p).kind == RELEASE} == \
-        {(v, k) for v in (1, 2, 3) for k in range(0, 7)}
+    assert router.on_ready(1, 1, 500) == ([], [])
+    assert router.on_ready(2, 1, 500) == ([], [])   # not everyone is ready: nothing moves
+    first = router.on_ready(3, 1, 500)
+    collect(per, first)
+    assert {(d, m.tick) for d, m in first.marks} == {(v, k) for v in (1, 2, 3) for k in range(0, 7)}
+    assert max(m.tick for _, m in first.marks) == 1 + router.lookahead   # RELEASE(r + L) on READY(r)
     assert all(r.fate == "in_flight" for r in ch.ledger if r.t_due > 0.6 + 1e-9)
     for k in range(2, 30):                          # later ticks: a few messages, then READY(k)
         for v in (1, 2, 3):
             if k % 3 == v % 3:
                 seq[v] += 1
-                router.on_payload(v, encode(GammaMessage(v, seq[v], k * 0.1, 1.0)))
-            stream += router.on_payload(v, ready(v, k))
+                collect(per, router.on_payload(v, encode(GammaMessage(v, seq[v], k * 0.1, 1.0))))
+            collect(per, router.on_ready(v, k, seq[v]))
     assert router.released_tick == 29 + router.lookahead
     c = ch.counts()
     assert c["messages_submitted"] == c["messages_delivered"] + c["messages_in_flight"]
     assert c["messages_dropped"] == 0
     due = {(r.src, r.dst, r.seq): round(r.t_due * 1e6) for r in ch.ledger}
-    for v, events in marks_and_deliveries(stream).items():
+    for v, events in per.items():
         ticks = [e[1] for e in events if e[0] == "R"]
         assert ticks == list(range(0, router.released_tick + 1))   # every mark once, in order
-        last_mark = -1
+        last_mark, copies = -1, 0
         for e in events:
             if e[0] == "R":
+                assert e[2] == copies                # the mark counts every copy given so far
                 last_mark = e[1]
                 continue
+            copies += 1
             t_due = due[(e[1], v, e[2])]
             # delivered before the first mark at or after its due time, after the one before it
             assert (last_mark + 1) * DT_US >= t_due > last_mark * DT_US
     delivered = [r for r in ch.ledger if r.fate == "delivered"]
-    assert len(delivered) == sum(1 for _, p in stream if decode(p).kind == STATE)
+    assert len(delivered) == sum(1 for ev in per.values() for e in ev if e[0] == "D")
     assert all(r.t_due <= router.released_tick * 0.1 + 1e-9 for r in delivered)
     assert all(r.t_due > router.released_tick * 0.1 for r in ch.ledger if r.fate == "in_flight")
+
+
+def test_router_holds_a_ready_that_overtook_its_data():
+    ch = channel_from_scenario(load_scenario(EVENT).scenario)
+    router = RouterCore(ch, (1, 2, 3), DT_US)
+    assert router.lookahead == 0
+    for v in (2, 3):
+        assert router.on_ready(v, 0, 0) == ([], [])
+    assert router.on_ready(1, 0, 1) == ([], [])     # READY(0, 1): the fence is not in yet
+    assert router.released_tick == -1 and router.held == {1: (0, 1)}
+    out = router.on_payload(1, encode(GammaMessage(1, 0, 0.0, 0.0, READY)))   # the fence
+    assert [(d, m.tick, m.count) for d, m in out.marks] == [(1, 0, 0), (2, 0, 0), (3, 0, 0)]
+    # tick 0: vehicle 1 broadcasts; its READY(1) arrives before the message itself
+    for v in (2, 3):
+        router.on_ready(v, 1, 0)
+    assert router.on_ready(1, 1, 2) == ([], [])
+    out = router.on_payload(1, encode(GammaMessage(1, 1, 0.1, 3.0)))
+    assert sorted(d for d, _ in out.data) == [2, 3]  # edges 1-2 and 1-3, no delay
+    assert [(d, m.tick, m.count) for d, m in out.marks] == [(1, 1, 0), (2, 1, 1), (3, 1, 1)]
+
+
+def test_router_answers_a_repeated_ready_with_its_marks_again():
+    ch = channel_from_scenario(load_scenario(NAIVE).scenario)
+    router = RouterCore(ch, (1, 2, 3), DT_US)
+    first = [router.on_ready(v, 0, 0) for v in (1, 2, 3)][-1]
+    again = router.on_ready(2, 0, 0)                # vehicle 2 lost its marks: READY(0) again
+    assert again.data == [] and again.marks == [(d, m) for d, m in first.marks if d == 2]
+    assert len(again.marks) == 1 + router.lookahead
+    for v in (1, 2, 3):
+        router.on_ready(v, 1, 0)
+    assert [m.tick for _, m in router.on_ready(2, 1, 0).marks] == list(range(1, 2 + router.lookahead))
+    assert router.on_ready(2, 0, 0) == ([], []) and router.rejected["stale_ready"] == 1
 
 
 def test_router_lookahead_zero_below_one_tick():
@@ -599,10 +631,10 @@ def test_router_lookahead_zero_below_one_tick():
         ch = channel_from_scenario(load_scenario(path, extra).scenario)
         router = RouterCore(ch, (1, 2, 3), DT_US)
         assert router.lookahead == want
-        out = []
+        marks = []
         for v in (1, 2, 3):
-            out += router.on_payload(v, encode(GammaMessage(v, 1, 0.1, 0.0, READY)))
-        assert max(decode(p).seq for _, p in out) == 1 + want
+            marks += router.on_ready(v, 1, 0).marks
+        assert max(m.tick for _, m in marks) == 1 + want
 
 
 def test_router_rejects_and_counts_bad_payloads_without_raising():
@@ -619,12 +651,13 @@ def test_router_rejects_and_counts_bad_payloads_without_raising():
     }
     for payloads in bad.values():
         for p in payloads:
-            assert router.on_payload(1, p) == []
+            assert router.on_payload(1, p) == ([], [])
     assert dict(router.rejected) == {k: len(v) for k, v in bad.items()}
+    assert router.received[1] == sum(len(v) for v in bad.values())   # each counts for READY
     assert ch.ledger == []                          # nothing reached the channel
-    assert 3 not in router.ready                    # a mismatched READY counts for no one
-    router.on_payload(1, encode(GammaMessage(1, 5, 0.5, 0.0, READY)))
-    assert router.on_payload(1, encode(GammaMessage(1, 4, 0.4, 0.0, READY))) == []
+    assert router.ready == {}                       # a READY gamma message is only a fence
+    router.on_ready(1, 5, 0)
+    assert router.on_ready(1, 4, 0) == ([], [])
     assert router.rejected["stale_ready"] == 1 and router.ready[1] == 5
 
 

@@ -66,6 +66,9 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     counts = {k: router[k] for k in ("messages_submitted", "messages_delivered",
                                      "messages_dropped", "messages_in_flight")}
     if mode == "lockstep":
+        # clock datagrams dropped as malformed / not a vehicle's READY / not for this vehicle
+        extra["clock_rejected"] = _sum_counters(
+            [router["clock_rejected"]] + [stats[f"autopilot-{i}"]["clock"]["rejected"] for i in ids])
         extra["autopilot_time_split_s"] = {
             i: {k: stats[f"autopilot-{i}"]["loop"][k]
                 for k in ("release_s", "measurement_s", "compute_s", "wall_s")} for i in ids}

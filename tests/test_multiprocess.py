@@ -22,7 +22,7 @@ from runtime.ports import free_port_base
 SCENARIO = PAPER / "strategy2-event.toml"
 NOT_REPRODUCIBLE = {"wall_time_s", "realtime_factor", "mode", "processes", "deadline_misses",
                     "loop_jitter_p99_ms", "router_rejected", "cpu_s", "loop_cpu_us_per_tick",
-                    "autopilot_time_split_s", "inbox_drops"}
+                    "autopilot_time_split_s", "inbox_drops", "clock_rejected"}
 
 
 def _run(out: Path, mode: str, *extra: str) -> dict:
@@ -220,6 +220,51 @@ def test_standalone_processes_find_each_other_from_the_config(tmp_path):
     assert (tmp_path / "router.jsonl").exists()
     assert sorted(p.name for p in (tmp_path / "mavlink").iterdir()) == [
         "vehicle-1.tlog", "vehicle-2.tlog", "vehicle-3.tlog"]
+
+
+def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
+    """Junk, foreign and misaddressed marks on every lockstep clock socket while a run
+    goes on: all dropped and counted, the run identical to in-process."""
+    import socket
+    import threading
+
+    from comms.lockstep_clock import READY, RELEASE, ClockMark, encode_mark
+    base = free_port_base([1, 2, 3])
+    junk = [b"", b"not a mark", encode_mark(ClockMark(READY, 9, 1, 0))[:-1] + b"\x07",
+            encode_mark(ClockMark(READY, 9, 1, 0))]                       # no vehicle 9
+    to_autopilot = [b"\xff" * 18, encode_mark(ClockMark(RELEASE, 3, 10**6, 0)),   # not for 1/2
+                    encode_mark(ClockMark(READY, 1, 10**6, 0))]          # READY to a vehicle
+    stop = threading.Event()
+    sent = [0]
+
+    def spray():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            while not stop.wait(0.002):
+                for d in junk:
+                    sock.sendto(d, ("127.0.0.1", base + 1))
+                for i in (1, 2):
+                    for d in to_autopilot:
+                        sock.sendto(d, ("127.0.0.1", base + 10 * i + 2))
+                sent[0] += 1
+        finally:
+            sock.close()
+
+    t = threading.Thread(target=spray, daemon=True)
+    t.start()
+    try:
+        code = main(["run", str(SCENARIO), "--out", str(tmp_path / "lock"), "--quiet",
+                     "--port-base", str(base), "--duration", "20", "--no-plots"])
+    finally:
+        stop.set()
+        t.join(timeout=5)
+    assert code == 0
+    lock = json.loads((tmp_path / "lock" / "metrics.json").read_text())
+    assert sent[0] > 0 and sum(lock["clock_rejected"].values()) > 0
+    assert set(lock["clock_rejected"]) <= {"malformed", "not_a_vehicle_ready", "not_for_this_vehicle"}
+    _run(tmp_path / "inproc", "inprocess", "--duration", "20")
+    assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \
+        (tmp_path / "inproc" / "timeseries.csv").read_bytes()
 
 
 def test_realtime_mode_runs_on_the_wall_clock(tmp_path):

@@ -1,0 +1,50 @@
+"""Lockstep clock marks: codec, and the ports they use (comms/lockstep_clock.py)."""
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import pytest
+
+from comms.lockstep_clock import MARK_SIZE, READY, RELEASE, ClockMark, decode_mark, encode_mark
+from comms.messages import DecodeError
+from runtime.config import load_scenario
+from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
+                               router_clock_address)
+from runtime.ports import ports_needed
+
+PAPER = Path(__file__).resolve().parent.parent / "configs" / "paper"
+
+
+@pytest.mark.parametrize("mark", [ClockMark(READY, 1, 0, 0), ClockMark(RELEASE, 3, 5199, 112),
+                                  ClockMark(READY, 65535, 2**32 - 1, 2**64 - 1)])
+def test_mark_round_trip(mark):
+    data = encode_mark(mark)
+    assert len(data) == MARK_SIZE == 18
+    assert decode_mark(data) == mark
+
+
+def test_bad_marks_are_refused_with_a_reason():
+    good = encode_mark(ClockMark(RELEASE, 2, 10, 4))
+    cases = {"malformed": [b"", good[:-1], good + b"\x00", b"XX" + good[2:]],
+             "version": [good[:2] + bytes([2]) + good[3:]],
+             "kind": [good[:3] + bytes([0]) + good[4:], good[:3] + bytes([9]) + good[4:]]}
+    for reason, datagrams in cases.items():
+        for d in datagrams:
+            with pytest.raises(DecodeError) as exc:
+                decode_mark(d)
+            assert exc.value.reason == reason
+    with pytest.raises(struct.error):
+        encode_mark(ClockMark(READY, 1, -1, 0))   # a tick is never negative
+
+
+def test_clock_ports_are_distinct_and_reserved():
+    scn = load_scenario(PAPER / "strategy2-event.toml").scenario
+    ids = [v.id for v in scn.vehicles]
+    udp = [router_clock_address(scn)[1]]
+    for i in ids:
+        udp += [plant_address(scn, i)[1], autopilot_address(scn, i)[1],
+                autopilot_clock_address(scn, i)[1]]
+    assert len(set(udp)) == len(udp) and scn.endpoints.base_port not in udp
+    assert sorted(p for kind, p in ports_needed(scn.endpoints.base_port, ids) if kind == "udp") \
+        == sorted(udp)

@@ -136,7 +136,8 @@ class AutopilotProcess:
     def ready(self, k: int) -> None:
         """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh."""
         if self.clock is not None:
-            self.clock.send(lockstep_clock.encode_mark(lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, self.bus.sent)))
+            mark = lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, self.bus.sent)
+            self.clock.send(lockstep_clock.encode_mark(mark))
         else:
             self.bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY)))
 

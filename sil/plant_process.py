@@ -3,7 +3,8 @@
 Lockstep: integrate [t_k, t_k+1] when setpoint k arrives, then send measurement
 k+1. A repeated or late setpoint never advances time twice: it gets the last
 measurement again, and so does silence (a lost datagram is re-sent, not waited
-for). Real time: a fixed-rate loop at the plant rate applies the newest setpoint.
+for). Real time: a fixed-rate loop at the plant rate applies the newest setpoint;
+its clock starts at the autopilot's first setpoint.
 Either way, HEARTBEAT at ``mavlink.heartbeat_hz`` and GLOBAL_POSITION_INT +
 ATTITUDE at ``mavlink.telemetry_hz`` go out in sim time; ground truth stays in
 this process and goes to ``raw/plant-<id>.npy`` for the metrics only.
@@ -117,9 +118,9 @@ class PlantProcess:
     def run_realtime(self) -> dict:
         spt = self.node.steps_per_tick
         loop = FixedRateLoop(self.node.dt)
-        setpoint = Setpoint(0, 0.0, 0.0)
-        loop.start()
         self.publish(0)
+        setpoint = self._first_setpoint()
+        loop.start()
         for step in range(self.n_ticks * spt):
             for sp in self.port.signals(0.0):
                 if isinstance(sp, Setpoint) and sp.t_us >= setpoint.t_us:
@@ -132,6 +133,20 @@ class PlantProcess:
             loop.wait()
         wall = time.monotonic() - loop.t0
         return dict(loop.stats(), wall_s=wall, sim_s=self.n_ticks * self.dt_us * 1e-6)
+
+    def _first_setpoint(self) -> Setpoint:
+        """Real time starts when the autopilot answers measurement 0 (as guided mode
+        engages when the companion computer commands it): until then the vehicle
+        holds at t = 0 and repeats measurement 0, so a slow-starting autopilot
+        misses no tick."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < STALL_S:
+            setpoints = [s for s in self.port.signals(RESEND_S) if isinstance(s, Setpoint)]
+            if setpoints:
+                return setpoints[-1]
+            self.port.send(self.last_packet)
+            self.counts["resends"] += 1
+        raise Stalled(f"plant {self.vid}: no setpoint from the autopilot in {STALL_S:.0f} s")
 
     def finish(self, loop_stats: dict | None) -> None:
         stats = {"saturated_steps": self.node.saturated_steps, "steps": self.node.steps,

@@ -63,6 +63,7 @@ class AutopilotProcess:
         self.taken = 0                                # rx payloads handed to ticks so far
         self.release_counts: dict[int, int] = {}      # tick -> rx payloads due by then (RELEASE)
         self.clock_rejected: Counter[str] = Counter()
+        self.fences = 0                               # lockstep fences put on Zenoh
         self.measurements: dict[int, Measurement] = {}
         self.last_setpoint = b""
         self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0}
@@ -136,10 +137,18 @@ class AutopilotProcess:
     def ready(self, k: int) -> None:
         """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh."""
         if self.clock is not None:
-            mark = lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, self.bus.sent)
+            sent = self.bus.sent - self.fences   # gamma messages only
+            mark = lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, sent)
             self.clock.send(lockstep_clock.encode_mark(mark))
         else:
             self.bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY)))
+
+    def fence(self) -> None:
+        """Lockstep fence on Zenoh (comms/lockstep_clock.py): the router starts this
+        vehicle only once it has it, i.e. once this vehicle's subscription is known
+        to the router and its puts are routed."""
+        self.bus.send(encode(GammaMessage(self.vid, 0, 0.0, 0.0, READY)))
+        self.fences += 1
 
     def wait(self, what: str, done, poll) -> None:
         last = time.monotonic()
@@ -154,6 +163,8 @@ class AutopilotProcess:
         sent before the router's socket was bound, or a lost mark)."""
         if self.drain_clock(RESEND_READY_S, k):
             return True
+        if k == 0:
+            self.fence()   # a put before the router's subscription reached us is dropped
         self.ready(k)
         self.counts["ready_resends"] += 1
         return False
@@ -171,9 +182,7 @@ class AutopilotProcess:
         cpu0 = cpu_times()
         t0 = now()
         waits = {"release_s": 0.0, "measurement_s": 0.0, "compute_s": 0.0}
-        # the fence: Zenoh delivers this after the rx subscription is known to the
-        # router, and READY(0) counts it, so nothing is released to this vehicle before
-        self.bus.send(encode(GammaMessage(self.vid, 0, 0.0, 0.0, READY)))
+        self.fence()
         self.ready(0)
         for k in range(self.n_ticks):
             a = now()

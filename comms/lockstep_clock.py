@@ -10,14 +10,15 @@ stay on Zenoh, through the router's channel model.
 
 Ordering across the two transports is by counting, not by arrival:
 - READY(k, count) from vehicle i: "I have finished tick k-1 and have put ``count``
-  payloads on my Zenoh ``tx`` key so far"; the router acts on it once it has
+  gamma messages on my Zenoh ``tx`` key so far"; the router acts on it once it has
   received that many from i (so a READY can overtake data and nothing changes);
 - RELEASE(k, count) to vehicle i: "everything due to you by t_k has been put on
   your ``rx`` key: ``count`` payloads since the start"; vehicle i runs tick k once it
   holds the mark and that many payloads.
-Every vehicle first puts one READY(0) gamma message on Zenoh (the fence: Zenoh
-delivers it after the vehicle's subscription is known to the router), and counts
-it. A lost mark is recovered by the vehicle re-sending READY(k) on silence; the
+Every vehicle first puts a READY(0) gamma message on Zenoh (the fence: it reaches
+the router after the vehicle's subscription, and once it has, the vehicle's puts
+are being routed), repeated with READY(0) until RELEASE(0) comes; the router acts
+on no READY of a vehicle before its fence, and fences are not counted. A lost mark is recovered by the vehicle re-sending READY(k) on silence; the
 router answers a repeated READY(k) with the marks of ticks >= k again.
 
 Wire format, little endian, 18 bytes: magic 'CK' | version (u8) | kind (u8)

@@ -45,6 +45,7 @@ class RouterCore:
         self.received: Counter[int] = Counter()    # payloads taken from each tx key
         self.delivered: Counter[int] = Counter()   # copies given to each rx key
         self.held: dict[int, tuple[int, int]] = {}  # vehicle -> READY (tick, count) ahead of its data
+        self.fenced: set[int] = set()               # vehicles whose Zenoh fence is in
         self.marks: dict[int, dict[int, int]] = {i: {} for i in self.ids}  # id -> tick -> count
         # Lookahead: nothing sent after READY(r) is due before t_(r+1) + min delay, so
         # RELEASE(r + L) is safe as soon as every vehicle is READY(r).
@@ -80,14 +81,21 @@ class RouterCore:
         """Handle one payload from ``vehicle_id``'s tx key (counted whatever it holds).
 
         ``now_us`` (real time only): the router clock the delay counts from. A READY
-        gamma message is the vehicle's lockstep fence (counted, nothing else); in
-        real time it reports the vehicle's progress."""
-        self.received[vehicle_id] += 1
+        gamma message is the vehicle's lockstep fence (not counted: the vehicle
+        repeats it until its first RELEASE); in real time it reports progress."""
         try:
             msg = decode(payload)
         except DecodeError as exc:
+            self.received[vehicle_id] += 1
             self.rejected[exc.reason] += 1
             return self._unhold(vehicle_id)
+        if msg.kind == READY and msg.sender == vehicle_id:   # not counted: may be repeated
+            if now_us is not None:
+                self.ready[vehicle_id] = max(msg.seq, self.ready.get(vehicle_id, -1))
+                return _nothing()
+            self.fenced.add(vehicle_id)
+            return self._unhold(vehicle_id)
+        self.received[vehicle_id] += 1
         if msg.sender != vehicle_id:
             self.rejected["sender_mismatch"] += 1
         elif msg.kind in (STATE, ACK):
@@ -96,9 +104,6 @@ class RouterCore:
                 self.deferred.append(args)
             else:
                 self.channel.submit(*args)
-        elif msg.kind == READY:
-            if now_us is not None:
-                self.ready[vehicle_id] = max(msg.seq, self.ready.get(vehicle_id, -1))
         else:
             self.rejected["unexpected_kind"] += 1
         return self._unhold(vehicle_id)
@@ -116,7 +121,7 @@ class RouterCore:
         if tick == last:
             return Release([], [(vehicle_id, ClockMark(RELEASE, vehicle_id, t, c))
                                 for t, c in sorted(self.marks[vehicle_id].items()) if t >= tick])
-        if count > self.received[vehicle_id]:
+        if count > self.received[vehicle_id] or vehicle_id not in self.fenced:
             if tick >= self.held.get(vehicle_id, (-1, 0))[0]:
                 self.held[vehicle_id] = (tick, count)
             return _nothing()
@@ -129,7 +134,7 @@ class RouterCore:
 
     def _unhold(self, vehicle_id: int) -> Release:
         held = self.held.get(vehicle_id)
-        if held is not None and self.received[vehicle_id] >= held[1]:
+        if held is not None and self.received[vehicle_id] >= held[1] and vehicle_id in self.fenced:
             return self.on_ready(vehicle_id, *held)
         return _nothing()
 

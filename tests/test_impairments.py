@@ -534,6 +534,13 @@ def test_per_link_streams_independent_of_sender_interleaving(path):
 
 # ---- router under a burst -------------------------------------------------------------
 
+def fenced(router):
+    """Every vehicle's lockstep fence (a READY gamma message on Zenoh) is in."""
+    for v in router.ids:
+        assert router.on_payload(v, encode(GammaMessage(v, 0, 0.0, 0.0, READY))) == ([], [])
+    return router
+
+
 def collect(per, release):
     """Append a Release to per-vehicle streams: ('D', src, seq) copies, ('R', tick, n) marks."""
     for dst, payload in release.data:
@@ -547,7 +554,7 @@ def collect(per, release):
 def test_router_burst_lockstep_release_and_lookahead():
     scn = load_scenario(NAIVE).scenario
     ch = channel_from_scenario(scn)
-    router = RouterCore(ch, (1, 2, 3), DT_US)
+    router = fenced(RouterCore(ch, (1, 2, 3), DT_US))
     assert router.lookahead == 5                    # 0.5 s minimum delay / 0.1 s tick
     per = defaultdict(list)
     seq = Counter()
@@ -597,16 +604,19 @@ def test_router_holds_a_ready_that_overtook_its_data():
     ch = channel_from_scenario(load_scenario(EVENT).scenario)
     router = RouterCore(ch, (1, 2, 3), DT_US)
     assert router.lookahead == 0
+    fence = lambda v: router.on_payload(v, encode(GammaMessage(v, 0, 0.0, 0.0, READY)))
     for v in (2, 3):
+        fence(v)
         assert router.on_ready(v, 0, 0) == ([], [])
-    assert router.on_ready(1, 0, 1) == ([], [])     # READY(0, 1): the fence is not in yet
-    assert router.released_tick == -1 and router.held == {1: (0, 1)}
-    out = router.on_payload(1, encode(GammaMessage(1, 0, 0.0, 0.0, READY)))   # the fence
+    assert router.on_ready(1, 0, 0) == ([], [])     # vehicle 1's fence is not in yet
+    assert router.released_tick == -1 and router.held == {1: (0, 0)}
+    out = fence(1)
     assert [(d, m.tick, m.count) for d, m in out.marks] == [(1, 0, 0), (2, 0, 0), (3, 0, 0)]
+    assert fence(1) == ([], []) and router.received[1] == 0   # repeated fences: not counted
     # tick 0: vehicle 1 broadcasts; its READY(1) arrives before the message itself
     for v in (2, 3):
         router.on_ready(v, 1, 0)
-    assert router.on_ready(1, 1, 2) == ([], [])
+    assert router.on_ready(1, 1, 1) == ([], [])
     out = router.on_payload(1, encode(GammaMessage(1, 1, 0.1, 3.0)))
     assert sorted(d for d, _ in out.data) == [2, 3]  # edges 1-2 and 1-3, no delay
     assert [(d, m.tick, m.count) for d, m in out.marks] == [(1, 1, 0), (2, 1, 1), (3, 1, 1)]
@@ -614,7 +624,7 @@ def test_router_holds_a_ready_that_overtook_its_data():
 
 def test_router_answers_a_repeated_ready_with_its_marks_again():
     ch = channel_from_scenario(load_scenario(NAIVE).scenario)
-    router = RouterCore(ch, (1, 2, 3), DT_US)
+    router = fenced(RouterCore(ch, (1, 2, 3), DT_US))
     first = [router.on_ready(v, 0, 0) for v in (1, 2, 3)][-1]
     again = router.on_ready(2, 0, 0)                # vehicle 2 lost its marks: READY(0) again
     assert again.data == [] and again.marks == [(d, m) for d, m in first.marks if d == 2]
@@ -629,7 +639,7 @@ def test_router_lookahead_zero_below_one_tick():
     for path, extra, want in [(LOSS, [], 0), (NAIVE, ["channel.links.3.delay.low_s=0.05"], 0),
                               (NAIVE, ["channel.links.3.delay.low_s=0.15"], 1)]:
         ch = channel_from_scenario(load_scenario(path, extra).scenario)
-        router = RouterCore(ch, (1, 2, 3), DT_US)
+        router = fenced(RouterCore(ch, (1, 2, 3), DT_US))
         assert router.lookahead == want
         marks = []
         for v in (1, 2, 3):
@@ -655,8 +665,9 @@ def test_router_rejects_and_counts_bad_payloads_without_raising():
     assert dict(router.rejected) == {k: len(v) for k, v in bad.items()}
     assert router.received[1] == sum(len(v) for v in bad.values())   # each counts for READY
     assert ch.ledger == []                          # nothing reached the channel
-    assert router.ready == {}                       # a READY gamma message is only a fence
-    router.on_ready(1, 5, 0)
+    assert router.ready == {} and router.fenced == set()   # 3's READY is no fence for 1
+    router.on_payload(1, encode(GammaMessage(1, 0, 0.0, 0.0, READY)))
+    router.on_ready(1, 5, router.received[1])
     assert router.on_ready(1, 4, 0) == ([], [])
     assert router.rejected["stale_ready"] == 1 and router.ready[1] == 5
 

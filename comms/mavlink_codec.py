@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import Counter
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as _mav
 
@@ -75,31 +75,6 @@ def _ms_from_us(t_us: int) -> int:
     if not 0 <= ms <= _UINT32_MAX:
         raise ValueError(f"time {t_us} us does not fit MAVLink's uint32 time_boot_ms")
     return ms
-
-
-# ---- message builders through pymavlink (the reference for MavlinkCodec's framing)
-
-def _setpoint_msg(sp: Setpoint, target_system: int) -> Any:
-    return _mav.MAVLink_set_position_target_local_ned_message(
-        _ms_from_us(sp.t_us), target_system, PLANT_COMPONENT, SETPOINT_FRAME, SETPOINT_TYPE_MASK,
-        0.0, 0.0, 0.0,                                   # position: ignored
-        float(sp.surge_mps), 0.0, 0.0,                   # vx = u_d [m/s] (body), vy = 0, vz
-        0.0, 0.0, 0.0,                                   # acceleration: ignored
-        0.0, float(sp.yaw_rate_rps))                     # yaw ignored, yaw_rate = r_d [rad/s]
-
-
-def _odometry_msg(m: Measurement) -> Any:
-    t_us = int(m.t_us)
-    if t_us < 0:
-        raise ValueError(f"negative time {t_us} us")
-    half = 0.5 * wrap_pi(m.heading_rad)  # roll = pitch = 0: q = [cos(psi/2), 0, 0, sin(psi/2)]
-    return _mav.MAVLink_odometry_message(
-        t_us, _mav.MAV_FRAME_LOCAL_NED, _mav.MAV_FRAME_BODY_FRD,  # time_usec = sim time [us]
-        float(m.x_m), float(m.y_m), 0.0,
-        [math.cos(half), 0.0, 0.0, math.sin(half)],
-        float(m.surge_mps), _NAN, 0.0,                   # vy = NaN: sway not measured
-        0.0, 0.0, float(m.yaw_rate_rps),
-        _COV_UNKNOWN, _COV_UNKNOWN, 0, _mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
 
 
 # ---- message -> signal ---------------------------------------------------------
@@ -158,7 +133,30 @@ assert _mav.MAVLink_set_position_target_local_ned_message.ordered_fieldnames == 
     "type_mask", "target_system", "target_component", "coordinate_frame"]
 _ODOM_TIME, _ODOM_X, _ODOM_Y, _ODOM_Q, _ODOM_VX, _ODOM_YAWSPEED = 0, 1, 2, slice(4, 8), 8, 13
 _ODOM_FRAME, _ODOM_CHILD = 56, 57  # after 14 scalars/quaternion and 2 x 21 covariances
-_FAST = {"ODOMETRY": _ODOMETRY, "SET_POSITION_TARGET_LOCAL_NED": _SETPOINT}
+_HEARTBEAT = _layout(_mav.MAVLink_heartbeat_message)
+_GLOBAL_POSITION = _layout(_mav.MAVLink_global_position_int_message)
+_ATTITUDE = _layout(_mav.MAVLink_attitude_message)
+_NAMED_FLOAT = _layout(_mav.MAVLink_named_value_float_message)
+assert _mav.MAVLink_heartbeat_message.ordered_fieldnames == [
+    "custom_mode", "type", "autopilot", "base_mode", "system_status", "mavlink_version"]
+assert _mav.MAVLink_named_value_float_message.ordered_fieldnames == ["time_boot_ms", "value", "name"]
+assert _mav.MAVLink_attitude_message.ordered_fieldnames == _mav.MAVLink_attitude_message.fieldnames
+assert _mav.MAVLink_global_position_int_message.ordered_fieldnames == \
+    _mav.MAVLink_global_position_int_message.fieldnames
+_MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version, as pymavlink's heartbeat_encode fills it
+_FAST = {"ODOMETRY": _ODOMETRY, "SET_POSITION_TARGET_LOCAL_NED": _SETPOINT, "HEARTBEAT": _HEARTBEAT}
+
+
+class Heartbeat(NamedTuple):
+    """The last HEARTBEAT a receiver took (from its expected system)."""
+
+    type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    system_id: int
+    component_id: int
 
 
 # ---- quantization: what the receiver would see ----------------------------------
@@ -216,22 +214,13 @@ def _int16(v: float) -> int:
     return max(-32768, min(32767, round(v)))
 
 
-class _Sink:
-    """File stand-in for pymavlink's MAVLink.send: keeps the last packed buffer."""
-    __slots__ = ("last",)
-
-    def __init__(self) -> None:
-        self.last = b""
-
-    def write(self, buf: bytes) -> None:
-        self.last = buf
-
-
 class MavlinkCodec:
     """Encoder for one MAVLink component (system id = vehicle id). Not thread safe.
 
-    Uses pymavlink's MAVLink.send with an in-memory sink so pymavlink advances the
-    sequence number (msg.pack() alone never does); every method returns the packet.
+    Every method returns one packet, framed by comms/mavlink_wire.py in this
+    component's sequence (kept in ``mav``, a pymavlink MAVLink object, which also
+    serves tests and tools as a raw encoder); tests/test_mavlink_wire.py asserts the
+    bytes equal pymavlink's own ``MAVLink.send`` of the same message.
     """
 
     def __init__(self, system_id: int, component_id: int):
@@ -239,15 +228,10 @@ class MavlinkCodec:
             raise ValueError(f"bad MAVLink ids {system_id}/{component_id}")
         self.system_id = system_id
         self.component_id = component_id
-        self._sink = _Sink()
-        self.mav = _mav.MAVLink(self._sink, system_id, component_id)
-
-    def _send(self, msg: Any) -> bytes:
-        self.mav.send(msg)
-        return self._sink.last
+        self.mav = _mav.MAVLink(None, system_id, component_id)
 
     def _frame(self, layout: Layout, *fields) -> bytes:
-        """Frame without pymavlink, in its sequence (the bytes pymavlink would send)."""
+        """One packet in this component's sequence (the bytes pymavlink would send)."""
         mav = self.mav
         packet = layout.frame(mav.seq, self.system_id, self.component_id, *fields)
         mav.seq = (mav.seq + 1) % 256
@@ -256,7 +240,7 @@ class MavlinkCodec:
         return packet
 
     def encode_setpoint(self, sp: Setpoint, target_system: int) -> bytes:
-        """SET_POSITION_TARGET_LOCAL_NED; byte-equal to ``_setpoint_msg`` through pymavlink."""
+        """SET_POSITION_TARGET_LOCAL_NED, body frame, vx and yaw rate."""
         return self._frame(_SETPOINT, _ms_from_us(sp.t_us), 0.0, 0.0, 0.0,  # position: ignored
                            float(sp.surge_mps), 0.0, 0.0,     # vx = u_d [m/s] (body), vy = 0, vz
                            0.0, 0.0, 0.0, 0.0,                # acceleration, yaw: ignored
@@ -264,7 +248,7 @@ class MavlinkCodec:
                            SETPOINT_TYPE_MASK, target_system, PLANT_COMPONENT, SETPOINT_FRAME)
 
     def encode_measurement(self, m: Measurement) -> bytes:
-        """ODOMETRY; byte-equal to ``_odometry_msg`` through pymavlink."""
+        """ODOMETRY: LOCAL_NED pose, BODY_FRD velocities, time_usec = sim time [us]."""
         t_us = int(m.t_us)
         if t_us < 0:
             raise ValueError(f"negative time {t_us} us")
@@ -287,12 +271,11 @@ class MavlinkCodec:
         if is_plant:
             base_mode = (_mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _mav.MAV_MODE_FLAG_GUIDED_ENABLED
                          | _mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            msg = self.mav.heartbeat_encode(mav_type, _mav.MAV_AUTOPILOT_GENERIC, base_mode, 0,
-                                            _mav.MAV_STATE_ACTIVE)
+            kind = (mav_type, _mav.MAV_AUTOPILOT_GENERIC, base_mode)
         else:
-            msg = self.mav.heartbeat_encode(_mav.MAV_TYPE_ONBOARD_CONTROLLER, _mav.MAV_AUTOPILOT_INVALID,
-                                            0, 0, _mav.MAV_STATE_ACTIVE)
-        return self._send(msg)
+            kind = (_mav.MAV_TYPE_ONBOARD_CONTROLLER, _mav.MAV_AUTOPILOT_INVALID, 0)
+        return self._frame(_HEARTBEAT, 0, *kind, _mav.MAV_STATE_ACTIVE,  # custom_mode 0 first on the wire
+                           _MAVLINK_VERSION)
 
     def encode_global_position(self, t_us: int, x_m: float, y_m: float, heading_rad: float,
                                vn_mps: float, ve_mps: float, origin_lat_deg: float,
@@ -302,24 +285,23 @@ class MavlinkCodec:
         lat, lon = _global_from_local(x_m, y_m, origin_lat_deg, origin_lon_deg)
         hdg = _HDG_UNKNOWN if not math.isfinite(heading_rad) else \
             round(math.degrees(heading_rad % (2.0 * math.pi)) * 100.0) % 36000  # [rad] -> [cdeg] 0..35999
-        msg = self.mav.global_position_int_encode(
-            _ms_from_us(t_us),
+        return self._frame(
+            _GLOBAL_POSITION, _ms_from_us(t_us),
             round(lat * 1e7), round(lon * 1e7),           # [deg] -> [deg * 1e7]
             round((origin_alt_m - depth_m) * 1000.0),     # AMSL [m] -> [mm]
             round(-depth_m * 1000.0),                     # above origin surface [m] -> [mm]
             _int16(vn_mps * 100.0), _int16(ve_mps * 100.0), 0,  # ground speed N, E, D [m/s] -> [cm/s]
             hdg)
-        return self._send(msg)
 
     def encode_attitude(self, t_us: int, heading_rad: float, yaw_rate_rps: float) -> bytes:
-        return self._send(self.mav.attitude_encode(
-            _ms_from_us(t_us), 0.0, 0.0, wrap_pi(heading_rad), 0.0, 0.0, float(yaw_rate_rps)))
+        return self._frame(_ATTITUDE, _ms_from_us(t_us), 0.0, 0.0, wrap_pi(heading_rad),
+                           0.0, 0.0, float(yaw_rate_rps))
 
     def encode_named_float(self, t_us: int, name: str, value: float) -> bytes:
         raw = name.encode("ascii") if name.isascii() and "\x00" not in name else b""
         if not 1 <= len(raw) <= 10:
             raise ValueError(f"NAMED_VALUE_FLOAT name must be 1-10 ASCII characters, got {name!r}")
-        return self._send(self.mav.named_value_float_encode(_ms_from_us(t_us), raw, float(value)))
+        return self._frame(_NAMED_FLOAT, _ms_from_us(t_us), float(value), raw)  # wire: time, value, name
 
 
 class MavlinkReceiver:
@@ -343,7 +325,7 @@ class MavlinkReceiver:
             mid for mid, cls in _mav.mavlink_map.items() if cls.msgname not in wanted)
         self.counters: Counter[str] = Counter()
         self.ignored_types: Counter[str] = Counter()
-        self.last_heartbeat: Any = None
+        self.last_heartbeat: Heartbeat | None = None
         # fast=False sends every datagram through pymavlink: the reference the fast
         # path is tested against
         self._fast = {layout.msg_id: layout for name, layout in _FAST.items()
@@ -405,7 +387,9 @@ class MavlinkReceiver:
             return None
         if kind == "HEARTBEAT":
             self.counters["heartbeat"] += 1
-            self.last_heartbeat = msg
+            self.last_heartbeat = Heartbeat(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
+                                            msg.system_status, msg.get_srcSystem(),
+                                            msg.get_srcComponent())
             return None
         self.counters["ignored"] += 1
         self.ignored_types[kind] += 1
@@ -434,6 +418,10 @@ class MavlinkReceiver:
             return []
         c["messages"] += 1
         try:
+            if layout is _HEARTBEAT:  # custom_mode, type, autopilot, base_mode, status, version
+                c["heartbeat"] += 1
+                self.last_heartbeat = Heartbeat(f[1], f[2], f[3], f[0], f[4], datagram[5], datagram[6])
+                return []
             if layout is _ODOMETRY:
                 sig: Measurement | Setpoint = _measurement(
                     f[_ODOM_TIME], f[_ODOM_X], f[_ODOM_Y], f[_ODOM_Q], f[_ODOM_VX],

@@ -22,9 +22,43 @@ from runtime.signals import Measurement, Setpoint
 VID = 4
 
 
-def reference_packet(ref: MavlinkCodec, msg) -> bytes:
-    """What pymavlink sends for ``msg`` from ``ref`` (advancing its sequence)."""
-    return ref._send(msg)
+class Sink:
+    last = b""
+
+    def write(self, buf: bytes) -> None:
+        self.last = buf
+
+
+class Reference:
+    """pymavlink's own MAVLink.send of the codec's messages (the bytes to match)."""
+
+    def __init__(self, system_id: int, component_id: int):
+        self.sink = Sink()
+        self.mav = mav.MAVLink(self.sink, system_id, component_id)
+
+    def send(self, msg) -> bytes:
+        self.mav.send(msg)
+        return self.sink.last
+
+    def setpoint(self, sp: Setpoint, target: int) -> bytes:
+        return self.send(mav.MAVLink_set_position_target_local_ned_message(
+            sp.t_us // 1000, target, PLANT_COMPONENT, 8, 1511, 0.0, 0.0, 0.0,
+            sp.surge_mps, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, sp.yaw_rate_rps))
+
+    def odometry(self, m: Measurement) -> bytes:
+        half = 0.5 * codec_mod.wrap_pi(m.heading_rad)
+        cov = [float("nan")] + [0.0] * 20
+        return self.send(mav.MAVLink_odometry_message(
+            m.t_us, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD, m.x_m, m.y_m, 0.0,
+            [math.cos(half), 0.0, 0.0, math.sin(half)], m.surge_mps, float("nan"), 0.0,
+            0.0, 0.0, m.yaw_rate_rps, cov, cov, 0, mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0))
+
+    def heartbeat(self, is_plant: bool) -> bytes:
+        if is_plant:
+            return self.send(self.mav.heartbeat_encode(
+                mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_GENERIC, 1 | 8 | 128, 0, mav.MAV_STATE_ACTIVE))
+        return self.send(self.mav.heartbeat_encode(
+            mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE))
 
 
 def random_measurement(rng) -> Measurement:
@@ -59,15 +93,29 @@ def test_layouts_match_pymavlink():
 def test_encoders_send_the_bytes_pymavlink_sends():
     rng = np.random.default_rng(7)
     for comp in (PLANT_COMPONENT, AUTOPILOT_COMPONENT):
-        fast, ref = MavlinkCodec(VID, comp), MavlinkCodec(VID, comp)
-        for i in range(600):  # past two sequence wraparounds, other messages in between
-            if i % 7 == 0:
-                assert fast.encode_heartbeat("submarine", True) == ref.encode_heartbeat("submarine", True)
+        fast, ref = MavlinkCodec(VID, comp), Reference(VID, comp)
+        for i in range(600):  # past two sequence wraparounds, every message type
             m, sp = random_measurement(rng), random_setpoint(rng)
             if i % 50 == 0:  # zeros everywhere: payload cut down to its last non-zero byte
                 m, sp = Measurement(0, 0.0, 0.0, 0.0, 0.0, 0.0), Setpoint(0, 0.0, 0.0)
-            assert fast.encode_measurement(m) == reference_packet(ref, codec_mod._odometry_msg(m))
-            assert fast.encode_setpoint(sp, VID) == reference_packet(ref, codec_mod._setpoint_msg(sp, VID))
+            assert fast.encode_measurement(m) == ref.odometry(m)
+            assert fast.encode_setpoint(sp, VID) == ref.setpoint(sp, VID)
+            if i % 7 == 0:
+                assert fast.encode_heartbeat("submarine", True) == ref.heartbeat(True)
+                assert fast.encode_heartbeat("submarine", False) == ref.heartbeat(False)
+            if i % 5 == 0:
+                ms, value = m.t_us // 1000 % 2**32, float(rng.normal(0, 100))
+                t_us = ms * 1000
+                assert fast.encode_named_float(t_us, "gamma", value) == ref.send(
+                    ref.mav.named_value_float_encode(ms, b"gamma", value))
+                assert fast.encode_attitude(t_us, m.heading_rad, m.yaw_rate_rps) == ref.send(
+                    ref.mav.attitude_encode(ms, 0.0, 0.0, codec_mod.wrap_pi(m.heading_rad),
+                                            0.0, 0.0, m.yaw_rate_rps))
+                gpi = fast.encode_global_position(t_us, m.x_m, m.y_m, m.heading_rad, 0.5, -0.25,
+                                                  38.7, -9.1, 0.0)
+                want = codec_mod.MavlinkReceiver().feed(gpi)[0]   # fields via pymavlink's parser
+                assert gpi == ref.send(ref.mav.global_position_int_encode(
+                    ms, want.lat, want.lon, want.alt, want.relative_alt, 50, -25, 0, want.hdg))
         assert fast.mav.seq == ref.mav.seq
         assert fast.mav.total_bytes_sent == ref.mav.total_bytes_sent
     with pytest.raises(ValueError):
@@ -77,6 +125,7 @@ def test_encoders_send_the_bytes_pymavlink_sends():
 def both(datagram: bytes, fast: MavlinkReceiver, slow: MavlinkReceiver):
     got = fast.feed_signals(datagram)
     want = slow.feed_signals(datagram)
+    assert fast.last_heartbeat == slow.last_heartbeat
     assert got == want or (len(got) == len(want) and all(
         all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(g, w))
         for g, w in zip(got, want)))
@@ -103,7 +152,8 @@ def test_fast_receiver_equals_pymavlink_path(wanted):
                        0, VID, 1, 8, 3580, *[0.0] * 11).pack(gcs),
                    gcs.odometry_encode(0, 1, 1, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
                                        [0.0] * 21, [0.0] * 21).pack(gcs),      # NED/NED frames
-                   plant.encode_heartbeat("submarine", True)]
+                   plant.encode_heartbeat("submarine", True),
+                   ap.encode_heartbeat("submarine", False)]
         good = packets[0]
         mutated = bytearray(good)
         mutated[int(rng.integers(0, len(good)))] ^= int(rng.integers(1, 256))
@@ -140,4 +190,6 @@ def test_per_tick_pair_never_reaches_pymavlinks_parser(monkeypatch):
     m, sp = Measurement(1_000, 1.0, 2.0, 0.1, 0.5, 0.0), Setpoint(2_000, 0.5, 0.1)
     assert rx.feed_signals(plant.encode_measurement(m)) == [codec_mod.quantize_measurement(m)]
     assert rx.feed_signals(ap.encode_setpoint(sp, VID)) == [codec_mod.quantize_setpoint(sp)]
-    assert rx.counters["bad_data"] == 0
+    assert rx.feed_signals(plant.encode_heartbeat("surface_boat", True)) == []
+    assert rx.last_heartbeat == codec_mod.Heartbeat(11, 0, 1 | 8 | 128, 0, 4, VID, PLANT_COMPONENT)
+    assert rx.counters["bad_data"] == 0 and rx.counters["heartbeat"] == 1

@@ -11,6 +11,11 @@ degree units appear. Outside it everything is SI and NED (runtime/signals.py).
 - Telemetry for a ground station: HEARTBEAT, GLOBAL_POSITION_INT, ATTITUDE,
   NAMED_VALUE_FLOAT.
 - MavlinkReceiver parses datagrams without ever raising and counts what it drops.
+- Speed: pymavlink supplies the message definitions (ids, CRC_EXTRA, layouts) and
+  parses everything unusual; the messages this link sends are framed, and the three
+  it reads every tick or second (ODOMETRY, SET_POSITION_TARGET_LOCAL_NED, HEARTBEAT)
+  unframed, by comms/mavlink_wire.py, byte-for-byte what pymavlink does (tested),
+  at a fraction of its cost.
 - quantize_measurement / quantize_setpoint: the real encode -> decode, so an
   in-process run sees exactly the numbers a multi-process run receives.
 

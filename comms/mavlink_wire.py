@@ -1,10 +1,10 @@
-"""MAVLink 2 framing for the two per-tick messages, at C speed (stdlib only).
+"""MAVLink 2 framing of single unsigned frames at C speed (stdlib only).
 
 pymavlink's general parser costs ~10 us a packet hot and 3-4x that in a lockstep
-run (cold caches, 7 processes on 2 cores): in the measurement it was the largest
-single item of a vehicle-tick. The link's hot pair (ODOMETRY, SET_POSITION_TARGET_
-LOCAL_NED) is one unsigned frame per datagram, so it can be framed and checked with
-``struct`` and ``binascii`` alone. Everything else (signed frames, several frames in
+run (cold caches, 7 processes on 2 cores), its encoders ~4 us: measured, they were
+the largest items of a vehicle-tick after the dynamics. The link's messages are one
+unsigned frame per datagram, so they can be framed and checked with ``struct`` and
+``binascii`` alone. Everything unusual on receipt (signed frames, several frames in
 one datagram, junk, a bad CRC) is left to pymavlink, so its error accounting stays
 the only one. ``comms.mavlink_codec`` passes in the message layouts (it is the only
 module importing pymavlink) and its tests assert byte-for-byte equality with

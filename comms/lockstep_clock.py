@@ -18,8 +18,9 @@ Ordering across the two transports is by counting, not by arrival:
 Every vehicle first puts a READY(0) gamma message on Zenoh (the fence: it reaches
 the router after the vehicle's subscription, and once it has, the vehicle's puts
 are being routed), repeated with READY(0) until RELEASE(0) comes; the router acts
-on no READY of a vehicle before its fence, and fences are not counted. A lost mark is recovered by the vehicle re-sending READY(k) on silence; the
-router answers a repeated READY(k) with the marks of ticks >= k again.
+on no READY of a vehicle before its fence, and fences are not counted. A lost mark
+is recovered by the vehicle re-sending READY(k) on silence; the router answers a
+repeated READY(k) with the marks of ticks >= k again.
 
 Wire format, little endian, 18 bytes: magic 'CK' | version (u8) | kind (u8)
 | vehicle id (u16) | tick (u32) | count (u64).
@@ -42,7 +43,8 @@ class ClockMark(NamedTuple):
     kind: int          # READY (vehicle -> router) or RELEASE (router -> vehicle)
     vehicle_id: int    # the sender of a READY, the addressee of a RELEASE
     tick: int          # k
-    count: int         # payloads put on the sender's tx key / on the addressee's rx key
+    count: int         # gamma messages the sender put on its tx key / payloads put on
+                       # the addressee's rx key
 
 
 def encode_mark(mark: ClockMark) -> bytes:

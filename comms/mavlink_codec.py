@@ -121,7 +121,7 @@ def _measurement(time_usec: int, x: float, y: float, q: Any, vx: float, yawspeed
     return out
 
 
-# ---- the per-tick pair at C speed (comms/mavlink_wire.py) -------------------------
+# ---- message layouts framed at C speed (comms/mavlink_wire.py) -------------------
 
 def _layout(cls: Any) -> Layout:
     return Layout(cls.id, cls.crc_extra, cls.unpacker.format)

@@ -124,23 +124,18 @@ class UdpEndpoint:
         if self.peer is None:
             self.counters["no_peer"] += 1
             return
-        try:
-            self._sock.sendto(data, self.peer)
-        except ConnectionRefusedError:  # a late ICMP "port unreachable" from an earlier send
-            self.counters["refused"] += 1
-            return
-        self.counters["sent"] += 1
-        if self.tap is not None:
+        if self.send_to(data, self.peer) and self.tap is not None:
             self.tap.write(self.tap_clock(), data)  # type: ignore[misc]
 
-    def send_to(self, data: bytes, address: tuple[str, int]) -> None:
-        """One datagram to ``address`` (not the peer; not tapped)."""
+    def send_to(self, data: bytes, address: tuple[str, int]) -> bool:
+        """One datagram to ``address`` (the peer's tap is ``send``'s); False if refused."""
         try:
             self._sock.sendto(data, address)
-        except ConnectionRefusedError:
+        except ConnectionRefusedError:  # a late ICMP "port unreachable" from an earlier send
             self.counters["refused"] += 1
-            return
+            return False
         self.counters["sent"] += 1
+        return True
 
     def recv(self, timeout_s: float) -> list[bytes]:
         """Wait at most ``timeout_s`` for the first datagram, then take what is queued."""

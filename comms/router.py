@@ -42,7 +42,7 @@ class RouterCore:
         self.ready: dict[int, int] = {}
         self.released_tick = -1
         self.rejected: Counter[str] = Counter()
-        self.received: Counter[int] = Counter()    # payloads taken from each tx key
+        self.received: Counter[int] = Counter()    # payloads from each tx key, fences aside
         self.delivered: Counter[int] = Counter()   # copies given to each rx key
         self.held: dict[int, tuple[int, int]] = {}  # vehicle -> READY (tick, count) ahead of its data
         self.fenced: set[int] = set()               # vehicles whose Zenoh fence is in
@@ -78,7 +78,8 @@ class RouterCore:
         return self._release_ready()
 
     def on_payload(self, vehicle_id: int, payload: bytes, now_us: int | None = None) -> Release:
-        """Handle one payload from ``vehicle_id``'s tx key (counted whatever it holds).
+        """Handle one payload from ``vehicle_id``'s tx key (counted in ``received``
+        unless it is the vehicle's READY).
 
         ``now_us`` (real time only): the router clock the delay counts from. A READY
         gamma message is the vehicle's lockstep fence (not counted: the vehicle

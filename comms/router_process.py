@@ -8,9 +8,8 @@ from __future__ import annotations
 import json
 import threading
 import time
-from pathlib import Path
-
 from collections import Counter
+from pathlib import Path
 
 from comms.build import channel_from_scenario, uses_distance
 from comms.lockstep_clock import READY, decode_mark, encode_mark

@@ -212,7 +212,8 @@ def zenoh_config(mode: str, listen: str | Iterable[str] = (),
     # Low-latency unicast transport: a put is written to the link on the caller's
     # thread, no batching / TX queue task (messages here are 36 bytes, far below the
     # no-fragmentation limit). It needs QoS off on both ends: one priority, so the
-    # order of everything a session sends is kept (lockstep marks after data).
+    # order of everything a session sends is kept (a lockstep fence after the
+    # subscription declared before it).
     # Every session of this project uses this config; an external Zenoh router
     # must be configured the same way.
     put("transport/unicast/lowlatency", True)

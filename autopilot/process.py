@@ -13,16 +13,19 @@ from __future__ import annotations
 import time
 from collections import Counter
 
+from autopilot import companion
 from autopilot.build import autopilot_node
 from comms import lockstep_clock
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
 from comms.mavlink_udp import UdpEndpoint
+from comms.link_signing import link_signing
+from comms.mavlink_vehicle import VehicleCodec
 from comms.messages import ACK, READY, STATE, DecodeError, GammaMessage, InboxFilter, decode, encode
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
-from runtime.endpoints import (autopilot_address, autopilot_clock_address, gcs_address,
-                               plant_address, router_clock_address, router_endpoint)
+from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
+                               router_clock_address, router_endpoint)
 from runtime.node_io import Stalled, cpu_times, write_rows
 from runtime.process import mark_ready
 from runtime.signals import Measurement, Setpoint
@@ -47,10 +50,17 @@ class AutopilotProcess:
         tlog = (run_dir / "mavlink" / f"vehicle-{vehicle_id}.tlog") if run_dir else None
         if tlog:
             tlog.parent.mkdir(parents=True, exist_ok=True)
+        # the vehicle, not this companion, talks to a ground station (sil/plant_links.py)
+        signing = link_signing(loaded, run_dir).get("companion", {})
         self.port = MavlinkPort(vehicle_id, AUTOPILOT_COMPONENT,
                                 autopilot_address(scn, vehicle_id), plant_address(scn, vehicle_id),
-                                tlog, scn.mavlink.tlog_epoch_s * 1_000_000, gcs_address(scn),
-                                wanted=frozenset({"ODOMETRY", "HEARTBEAT"}))
+                                tlog, scn.mavlink.tlog_epoch_s * 1_000_000,
+                                wanted=frozenset({"ODOMETRY", "HEARTBEAT"}), keep=companion.KEEP,
+                                codec=VehicleCodec(vehicle_id, AUTOPILOT_COMPONENT,
+                                                   scn.mavlink.vehicle_type), **signing)
+        self.mission = companion.lane_waypoints(
+            self.node.cfg.lane, self.node.cfg.lane.centre.length,
+            (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg, scn.mavlink.origin_alt_m))
         self.clock = UdpEndpoint(*autopilot_clock_address(scn, vehicle_id),
                                  *router_clock_address(scn)) if mode == "lockstep" else None
         self.bus = VehicleLink(scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
@@ -128,11 +138,18 @@ class AutopilotProcess:
         self.estimates += [(k, nb, own, other)
                            for nb, own, other in self.node.estimates]
         if k % self.hb_every == 0:
-            self.port.send(codec.encode_heartbeat(self.mav_type, is_plant=False))
+            self.port.send(self.heartbeat_packet())
         if k % self.tel_every == 0:
             for name, idx in NAMED_VALUES:
                 self.port.report(codec.encode_named_float(meas.t_us, name, telemetry[idx]))
             self.port.report(codec.encode_named_float(meas.t_us, "bcasts", self.node.broadcasts))
+
+    def heartbeat_packet(self) -> bytes:
+        return self.port.codec.encode_heartbeat(self.mav_type, is_plant=False)
+
+    def bring_up(self) -> None:
+        """Mission upload, arming, GUIDED (autopilot/companion.py)."""
+        companion.BringUp(self, self.port.codec, CONNECT_S).run(self.mission)
 
     def ready(self, k: int) -> None:
         """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh."""
@@ -261,6 +278,7 @@ def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
         if not proc.bus.wait_connected(CONNECT_S):
             raise Stalled(f"autopilot {vehicle_id}: router not reachable in {CONNECT_S:.0f} s")
         mark_ready(run_dir, f"autopilot-{vehicle_id}")
+        proc.bring_up()
         loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish(loop_stats)
     finally:

@@ -321,8 +321,13 @@ class MavlinkReceiver:
     """
 
     def __init__(self, expected_system: int | None = None, wanted: frozenset[str] | None = None,
-                 fast: bool = True):
+                 fast: bool = True, keep: frozenset[str] = frozenset()):
         self.expected_system = expected_system
+        # other message types handed to the owner as pymavlink messages, in ``inbox``
+        self.keep = keep
+        self.inbox: list[Any] = []
+        if wanted is not None:
+            wanted = wanted | keep
         # Message types worth a full parse; a whole MAVLink 2 datagram of another type
         # is counted as ignored from its header alone (pymavlink's pure-Python parse
         # and CRC cost ~10 us a packet: most of a lockstep tick's MAVLink budget).
@@ -395,6 +400,10 @@ class MavlinkReceiver:
             self.last_heartbeat = Heartbeat(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
                                             msg.system_status, msg.get_srcSystem(),
                                             msg.get_srcComponent())
+            return None
+        if kind in self.keep:
+            self.counters["kept"] += 1
+            self.inbox.append(msg)
             return None
         self.counters["ignored"] += 1
         self.ignored_types[kind] += 1

@@ -12,16 +12,23 @@ from pathlib import Path
 
 from comms.mavlink_codec import MavlinkCodec, MavlinkReceiver
 from comms.mavlink_udp import TlogWriter, UdpEndpoint
+from comms.mavlink_vehicle import crc_extra_of
 from runtime.signals import Measurement, Setpoint
 
 
 class MavlinkPort:
     def __init__(self, system_id: int, component_id: int, bind: tuple[str, int],
                  peer: tuple[str, int], tlog_path: Path | None = None, tlog_epoch_us: int = 0,
-                 gcs: tuple[str, int] | None = None, wanted: frozenset[str] | None = None):
+                 gcs: tuple[str, int] | None = None, wanted: frozenset[str] | None = None,
+                 codec: MavlinkCodec | None = None, keep: frozenset[str] = frozenset(),
+                 signer=None, verifier=None):
         self.system_id = system_id
-        self.codec = MavlinkCodec(system_id, component_id)
-        self.receiver = MavlinkReceiver(expected_system=system_id, wanted=wanted)
+        self.codec = codec or MavlinkCodec(system_id, component_id)
+        self.receiver = MavlinkReceiver(expected_system=system_id, wanted=wanted, keep=keep)
+        # MAVLink 2 signing (comms/mavlink_signing.py): sign what goes out, verify what
+        # comes in before it is parsed; drops counted in ``signing_drops``
+        self.signer, self.verifier = signer, verifier
+        self.signing_drops: dict[str, int] = {}
         self.now_us = 0
         self.tlog = TlogWriter(tlog_path, tlog_epoch_us) if tlog_path is not None else None
         self.udp = UdpEndpoint(bind[0], bind[1], peer[0], peer[1], tap=self.tlog,
@@ -29,6 +36,8 @@ class MavlinkPort:
         self.gcs = UdpEndpoint(bind[0], 0, gcs[0], gcs[1]) if gcs else None
 
     def send(self, packet: bytes) -> None:
+        if self.signer is not None:
+            packet = self.signer.sign(packet, crc_extra_of(packet))
         self.udp.send(packet)
         if self.gcs is not None:
             self.gcs.send(packet)
@@ -43,13 +52,20 @@ class MavlinkPort:
     def signals(self, timeout_s: float) -> list[Measurement | Setpoint]:
         """Measurements / setpoints received within ``timeout_s`` (others counted)."""
         out = []
+        verifier = self.verifier
         for datagram in self.udp.recv(timeout_s):
+            if verifier is not None:
+                reason = verifier.check(datagram)
+                if reason is not None:
+                    self.signing_drops[reason] = self.signing_drops.get(reason, 0) + 1
+                    continue
             out += self.receiver.feed_signals(datagram)
         return out
 
     def counters(self) -> dict:
         return {"udp": dict(self.udp.counters), "mavlink": dict(self.receiver.counters),
-                "ignored_types": dict(self.receiver.ignored_types)}
+                "ignored_types": dict(self.receiver.ignored_types),
+                "signing_drops": dict(self.signing_drops)}
 
     def close(self) -> None:
         self.udp.close()

@@ -139,14 +139,18 @@ class UdpEndpoint:
 
     def recv(self, timeout_s: float) -> list[bytes]:
         """Wait at most ``timeout_s`` for the first datagram, then take what is queued."""
+        return [data for data, _ in self.recv_from(timeout_s)]
+
+    def recv_from(self, timeout_s: float) -> list[tuple[bytes, tuple[str, int]]]:
+        """``recv`` with each datagram's source address."""
         out = self._drain()
         if not out and timeout_s > 0:
             if self._poll.poll(math.ceil(timeout_s * 1000.0)):  # [s] -> [ms], rounded up
                 out = self._drain()
         return out
 
-    def _drain(self) -> list[bytes]:
-        out: list[bytes] = []
+    def _drain(self) -> list[tuple[bytes, tuple[str, int]]]:
+        out: list[tuple[bytes, tuple[str, int]]] = []
         while len(out) < self.max_batch:
             try:
                 data, addr = self._sock.recvfrom(_MAX_DATAGRAM, socket.MSG_DONTWAIT)
@@ -155,7 +159,7 @@ class UdpEndpoint:
             except ConnectionRefusedError:
                 self.counters["refused"] += 1
                 continue
-            out.append(data)
+            out.append((data, addr))
             if self._learn_peer:
                 self.peer = addr
             if self.tap is not None:

@@ -140,17 +140,48 @@ class EndpointsCfg(Section):
     router_host: str = "127.0.0.1"
     plant_host: str = "127.0.0.1"
     autopilot_host: str = "127.0.0.1"
-    gcs: Annotated[str, Field(pattern=r"^$|^[A-Za-z0-9_.-]+:[0-9]{1,5}$")] = ""  # "host:port": MAVLink copy for a ground station
+    # a ground station's MAVLink endpoint, "udp:HOST:PORT" (or "HOST:PORT"): every vehicle
+    # sends its telemetry there and listens for the GCS's replies on the socket it sends from
+    gcs: Annotated[str, Field(pattern=r"^$|^(udp:)?[A-Za-z0-9_.-]+:[0-9]{1,5}$")] = ""
+
+
+class SigningCfg(Section):
+    """MAVLink 2 signing per link. Key files hold 64 hex digits or a passphrase (key =
+    sha256 of it, as MAVProxy derives it); never put a key in the scenario itself.
+    ``generate = true`` makes throwaway keys in the run directory (SIL runs only)."""
+
+    enabled: bool = False
+    companion_key_file: str = ""   # autopilot <-> vehicle; relative to the scenario file
+    gcs_key_file: str = ""         # vehicle <-> ground station ("" = GCS link unsigned)
+    generate: bool = False
 
 
 class MavlinkCfg(Section):
     vehicle_type: Literal["submarine", "surface_boat"] = "submarine"  # HEARTBEAT MAV_TYPE
-    heartbeat_hz: Annotated[float, Field(gt=0, le=10)] = 1.0
+    heartbeat_hz: Annotated[float, Field(ge=0.5, le=10)] = 1.0
     telemetry_hz: Annotated[float, Field(gt=0, le=50)] = 2.0  # GLOBAL_POSITION_INT, ATTITUDE, NAMED_VALUE_FLOAT
+    signing: SigningCfg = SigningCfg()
     origin_lat_deg: Annotated[float, Field(ge=-89, le=89)] = 38.6936   # local NED origin
     origin_lon_deg: Annotated[float, Field(ge=-180, le=180)] = -9.2080
     origin_alt_m: float = 0.0
     tlog_epoch_s: Annotated[int, Field(ge=0)] = 1_767_225_600  # tlog time = this + sim time (2026-01-01)
+
+
+class FirmwareCfg(Section):
+    """The SIL vehicle's flight controller (sil/flight_controller.py): the start values of
+    its parameters FS_SP_TIMEOUT, FS_HB_TIMEOUT, FS_ACTION, SP_U_MAX, SP_R_MAX,
+    SP_MAX_AHEAD, SP_MAX_AGE, and its ground-station telemetry rates (TEL_*_HZ).
+    1 s without a setpoint is 10 missed control periods (PX4's COM_OF_LOSS_T is 1 s,
+    ArduPilot Rover stops after 3 s); 3 s without a companion HEARTBEAT is 3 missed."""
+
+    setpoint_timeout_s: Annotated[float, Field(ge=0.2, le=60)] = 1.0
+    heartbeat_timeout_s: Annotated[float, Field(ge=1.0, le=60)] = 3.0
+    failsafe_action: Literal["hold", "disarm"] = "hold"
+    # setpoints beyond these are dropped; the paper scenarios need at most 2.35 m/s, 0.55 rad/s
+    setpoint_max_surge_mps: Annotated[float, Field(ge=0.1, le=20)] = 5.0
+    setpoint_max_yaw_rate_rps: Annotated[float, Field(ge=0.01, le=10)] = 2.0
+    setpoint_max_ahead_s: Annotated[float, Field(ge=0, le=10)] = 0.5
+    setpoint_max_age_s: Annotated[float, Field(ge=0.05, le=60)] = 1.0
 
 
 class FixedDelayCfg(Section):
@@ -268,6 +299,7 @@ class Scenario(Section):
     noise: NoiseCfg = NoiseCfg()
     endpoints: EndpointsCfg = EndpointsCfg()
     mavlink: MavlinkCfg = MavlinkCfg()
+    firmware: FirmwareCfg = FirmwareCfg()
     channel: ChannelCfg = ChannelCfg()
 
     @model_validator(mode="after")
@@ -295,6 +327,11 @@ class Scenario(Section):
             raise ValueError(f"coordination.delay_protocol = {c.delay_protocol!r} needs "
                              "mode = 'event' and estimator = 'per_link' (Sec. 4.3: one "
                              "estimator per link)")
+        hb = self.mavlink.heartbeat_hz * self.firmware.heartbeat_timeout_s
+        if hb < 2.0:
+            raise ValueError(f"firmware.heartbeat_timeout_s = {self.firmware.heartbeat_timeout_s} "
+                             f"with mavlink.heartbeat_hz = {self.mavlink.heartbeat_hz}: the timeout "
+                             "must span at least 2 heartbeats")
         top = self.endpoints.base_port + 10 * max(ids) + 2
         if top > 65535:
             raise ValueError(f"endpoints.base_port = {self.endpoints.base_port}: vehicle "

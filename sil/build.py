@@ -7,6 +7,8 @@ import numpy as np
 
 from runtime.config import LoadedScenario
 from sil.dynamics.inner_loop import InnerLoopGains
+from sil.firmware.params import ParamTable
+from sil.flight_controller import FlightController, param_specs
 from sil.plant import PlantNode, SensorNoise
 
 # Independent random streams: (scenario seed, stream kind, vehicle or link id).
@@ -36,3 +38,17 @@ def plant_node(loaded: LoadedScenario, vehicle_id: int) -> PlantNode:
         dt_us=dt_us,
         steps_per_tick=round(scn.run.plant_rate_hz / scn.run.control_rate_hz),
     )
+
+
+# ground-station stream rates at start [Hz] (parameters TEL_*_HZ change them)
+GCS_TELEMETRY_HZ = {"TEL_HB_HZ": 1.0, "TEL_SYS_HZ": 1.0, "TEL_GPS_HZ": 2.0, "TEL_GPOS_HZ": 2.0,
+                    "TEL_LPOS_HZ": 2.0, "TEL_ATT_HZ": 4.0, "TEL_VFR_HZ": 2.0, "TEL_HOME_HZ": 0.2}
+
+
+def flight_controller(loaded: LoadedScenario, vehicle_id: int) -> FlightController:
+    scn = loaded.scenario
+    p = loaded.models[vehicle_id]
+    il = scn.inner_loop
+    gains = InnerLoopGains(il.k_u_N_s_per_m, il.k_r_N_m_s, il.derivative_filter_s)
+    return FlightController(ParamTable(param_specs(vehicle_id, gains, p.tau_u_max, p.tau_r_max,
+                                                   scn.firmware, GCS_TELEMETRY_HZ)))

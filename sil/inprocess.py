@@ -16,7 +16,8 @@ from comms.channel import Channel
 from comms.inmemory import InMemoryBus
 from comms.mavlink_codec import quantize_measurement, quantize_setpoint
 from runtime.config import LoadedScenario
-from sil.build import plant_node
+from runtime.signals import Setpoint
+from sil.build import flight_controller, plant_node
 from sil.record import Recorder
 
 
@@ -38,6 +39,13 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
     ids = sorted(v.id for v in scn.vehicles)
     plants = {i: plant_node(loaded, i) for i in ids}
     autopilots = {i: autopilot_node(loaded, i) for i in ids}
+    # each vehicle's flight controller, armed and in GUIDED at t = 0 as the companion's
+    # start sequence leaves it in the multi-process modes (autopilot/companion.py)
+    fcs = {i: flight_controller(loaded, i) for i in ids}
+    for fc in fcs.values():
+        fc.start_guided(0.0)
+        fc.state.on_companion_heartbeat(0.0)
+    hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
     # ground truth for distance-dependent delays: positions when the message is sent
     bus = InMemoryBus(channel_from_scenario(scn, lambda t_s: {i: p.truth[:2] for i, p in plants.items()}))
     dt_us = control_period_us(scn)
@@ -48,20 +56,26 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
     setpoints = {}
     every = max(1, n_ticks // 100)
     wall0 = time.perf_counter()
-    nodes = [(i, plants[i], autopilots[i]) for i in ids]
+    nodes = [(i, plants[i], autopilots[i], fcs[i]) for i in ids]
     add, add_estimates, take, send = rec.add, rec.add_estimates, bus.take, bus.send
     for k in range(n_ticks):
         t_s = k * dt_us * 1e-6
-        for i, plant, autopilot in nodes:
+        for i, plant, autopilot, fc in nodes:
             sp, outbox, telemetry = autopilot.step(meas[i], take(i))
+            if k % hb_every == 0:
+                fc.state.on_companion_heartbeat(t_s)
             add(t_s, i, plant.state, telemetry)
             add_estimates(t_s, i, autopilot.estimates)
             for msg in outbox:
                 send(msg)
             setpoints[i] = quantize_setpoint(sp)
         bus.release((k + 1) * dt_us)
-        for i, plant, _ in nodes:
-            meas[i] = quantize_measurement(plant.advance(setpoints[i]))
+        for i, plant, _, fc in nodes:
+            # the plant process's order: failsafes, the guard, then the references
+            fc.state.check(t_s)
+            fc.accept(setpoints[i], t_s)
+            u, r, motors_on = fc.references()
+            meas[i] = quantize_measurement(plant.advance(Setpoint(plant.t_us, u, r), motors_on))
         if progress is not None and k % every == 0:
             progress(k)
     wall = time.perf_counter() - wall0

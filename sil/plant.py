@@ -46,6 +46,7 @@ class PlantNode:
         self.u_filt, self.r_filt = self.state[3], self.state[5]  # setpoint filters
         self.v_hat = 0.0                                         # eq. (6c), inner loop copy
         self.steps = self.saturated_steps = 0
+        self.thrust = 0.0  # last surge force [N] (for a GCS's throttle display)
         self._draws: list = []
         self.sample = (0.0,) * 5
         self._resample()
@@ -59,10 +60,10 @@ class PlantNode:
         x, y, psi, u, r = self.sample
         return Measurement(self.t_us, x, y, psi, u, r)
 
-    def advance(self, setpoint: Setpoint) -> Measurement:
+    def advance(self, setpoint: Setpoint, motors_on: bool = True) -> Measurement:
         """Hold ``setpoint`` for one control period; return the measurement at its end."""
         for _ in range(self.steps_per_tick):
-            self.step(setpoint)
+            self.step(setpoint, motors_on)
         return self.measurement()
 
     def _resample(self) -> None:
@@ -76,15 +77,21 @@ class PlantNode:
                        state[2] + n.heading_rad * npsi, state[3] + n.surge_mps * nu,
                        state[5] + n.yaw_rate_rps * nr)
 
-    def step(self, setpoint: Setpoint) -> None:
-        """One plant step: sensors -> inner loop -> saturation -> RK4 over dt."""
+    def step(self, setpoint: Setpoint, motors_on: bool = True) -> None:
+        """One plant step: sensors -> inner loop -> saturation -> RK4 over dt.
+
+        Motors off (disarmed): no thrust or torque; the inner loop's filters and sway
+        estimate still run, on the references it is given."""
         p, g, dt = self.params, self.gains, self.dt
         u_d, r_d = setpoint.surge_mps, setpoint.yaw_rate_rps
         sample = self.sample
         tau_u, tau_r, clipped, self.u_filt, self.r_filt, self.v_hat = inner_loop_step(
             p, g, sample[3], sample[4], self.v_hat, self.u_filt, self.r_filt, u_d, r_d, dt)
-        if clipped:
+        if not motors_on:
+            tau_u = tau_r = 0.0
+        elif clipped:
             self.saturated_steps += 1
+        self.thrust = tau_u
         self.state = rk4_step(self.state, (tau_u, tau_r), self.current, p, dt)
         self.t_us += self.dt_us
         self.steps += 1

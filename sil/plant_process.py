@@ -1,74 +1,193 @@
-"""``cpf plant``: one vehicle's SIL plant as a process, answering over MAVLink.
+"""``cpf plant``: one vehicle's SIL plant as a process: hull, sensors and the vehicle's
+own flight controller, answering over MAVLink (DESIGN.md section 3).
 
-Lockstep: integrate [t_k, t_k+1] when setpoint k arrives, then send measurement
-k+1. A repeated or late setpoint never advances time twice: it gets the last
-measurement again, and so does silence (a lost datagram is re-sent, not waited
-for). Real time: a fixed-rate loop at the plant rate applies the newest setpoint;
-its clock starts at the autopilot's first setpoint.
-Either way, HEARTBEAT at ``mavlink.heartbeat_hz`` and GLOBAL_POSITION_INT +
-ATTITUDE at ``mavlink.telemetry_hz`` go out in sim time; ground truth stays in
-this process and goes to ``raw/plant-<id>.npy`` for the metrics only.
+The flight controller (sil/flight_controller.py) boots disarmed in HOLD; the CPF
+autopilot arms it and asks for GUIDED, as a companion computer does. It obeys only
+GUIDED setpoints that pass the guard, holds on a failsafe, and serves commands,
+parameters, the mission and telemetry on its links (sil/vehicle_server.py,
+sil/plant_links.py): the companion link and, with ``endpoints.gcs``, a ground station.
+
+Lockstep: integrate [t_k, t_k+1] when setpoint k arrives, then send measurement k+1.
+A repeated or late setpoint never advances time twice: it gets the last measurement
+again, and so does silence (a lost datagram is re-sent, not waited for). Real time:
+a fixed-rate loop at the plant rate applies the newest accepted setpoint; its clock
+starts at the autopilot's first setpoint. Companion telemetry (HEARTBEAT,
+GLOBAL_POSITION_INT, ATTITUDE) goes out in sim time; the ground station's streams are
+paced to the wall clock in lockstep (its tlog keeps sim time). Everything both links
+carry is logged to ``mavlink/fc-<id>.tlog``. Ground truth stays in this process and
+goes to ``raw/plant-<id>.npy`` for the metrics only.
 """
 from __future__ import annotations
 
-import math
+import dataclasses
 import time
 
-from comms.mavlink_codec import MAV_TYPES, PLANT_COMPONENT
-from comms.mavlink_port import MavlinkPort
-from runtime.clock import FixedRateLoop
-from runtime.config import LoadedScenario
 from comms.build import uses_distance
+from comms.mavlink_codec import PLANT_COMPONENT
+from comms.mavlink_udp import TlogWriter, UdpEndpoint
+from comms.mavlink_vehicle import VehicleCodec, parse_request, request_target
 from comms.messages import encode_truth
 from comms.zenoh_bus import TruthPublisher
+from runtime.clock import FixedRateLoop
+from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
 from runtime.node_io import Stalled, cpu_times, write_rows
 from runtime.process import mark_ready
 from runtime.signals import Setpoint
-from sil.build import plant_node
+from sil.build import flight_controller, plant_node
+from sil.firmware.streams import StreamRates
+from sil.flight_controller import TELEMETRY_PARAMS
+from sil.plant_links import FcLink
+from comms.link_signing import link_signing
+from sil.vehicle_server import VehicleServer
+from sil.vehicle_telemetry import TelemetryMaker
 
 RESEND_S = 0.05   # re-send the last measurement after this much silence (lockstep)
 STALL_S = 30.0    # give up after this long without progress
+GCS_POLL_S = 0.01  # lockstep: look at the ground-station link this often (wall clock)
 
 
 class PlantProcess:
-    def __init__(self, loaded: LoadedScenario, vehicle_id: int, run_dir):
+    def __init__(self, loaded: LoadedScenario, vehicle_id: int, run_dir, mode: str = "lockstep"):
         scn = loaded.scenario
-        self.vid, self.run_dir = vehicle_id, run_dir
+        self.vid, self.run_dir, self.mode = vehicle_id, run_dir, mode
         self.node = plant_node(loaded, vehicle_id)
+        self.base_gains, self.base_params = self.node.gains, self.node.params
+        self.fc = flight_controller(loaded, vehicle_id)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
         self.n_ticks = round(scn.run.duration_s * 1e6 / self.dt_us)
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
-        self.mav_type = MAV_TYPES[scn.mavlink.vehicle_type]
-        self.origin = (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg,
-                       scn.mavlink.origin_alt_m)
-        self.port = MavlinkPort(vehicle_id, PLANT_COMPONENT, plant_address(scn, vehicle_id),
-                                autopilot_address(scn, vehicle_id), gcs=gcs_address(scn),
-                                wanted=frozenset({"SET_POSITION_TARGET_LOCAL_NED", "HEARTBEAT",
-                                                  "COMMAND_LONG"}))
+        vtype = scn.mavlink.vehicle_type
+        (run_dir / "mavlink").mkdir(parents=True, exist_ok=True)
+        self.tlog = TlogWriter(run_dir / "mavlink" / f"fc-{vehicle_id}.tlog",
+                               scn.mavlink.tlog_epoch_s * 1_000_000)
+        sim_us = lambda: self.node.t_us  # noqa: E731 - the tlogs' clock
+        signing = link_signing(loaded, run_dir)
+        peer = autopilot_address(scn, vehicle_id)
+        self.links = {"companion": FcLink(
+            "companion", vehicle_id,
+            UdpEndpoint(*plant_address(scn, vehicle_id), *peer, tap=self.tlog, tap_clock=sim_us),
+            VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype), fixed_peer=peer,
+            **signing.get("companion", {}))}
+        gcs = gcs_address(scn)
+        if gcs is not None:
+            self.links["gcs"] = FcLink(
+                "gcs", vehicle_id,
+                UdpEndpoint(scn.endpoints.plant_host, 0, *gcs, tap=self.tlog, tap_clock=sim_us),
+                VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype), **signing.get("gcs", {}))
+        rates = {"companion": StreamRates({}),
+                 "gcs": StreamRates({msg: self.fc.params.get(p) for p, msg in TELEMETRY_PARAMS.items()})}
+        self.server = VehicleServer(self.fc, {n: link.codec for n, link in self.links.items()},
+                                    {n: rates[n] for n in self.links}, on_params=self.apply_params)
+        self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m)
         self.truth: list[tuple] = []
         # distance-dependent delays: the router needs this plant's true position
         self.truth_pub = TruthPublisher(scn.endpoints.fleet, vehicle_id, router_endpoint(scn)) \
             if uses_distance(scn) else None
         self.last_packet = b""
+        self.last_gcs_poll = 0.0
+        self.last_resent_heartbeat = 0.0
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
+        self.setpoint_drops: dict[str, int] = {}
+
+    # ---- wiring to the flight controller -------------------------------------------
+
+    def now_s(self) -> float:
+        return self.node.t_us * 1e-6
+
+    def apply_params(self) -> None:
+        """Parameters -> plant (at the next step: a tick boundary in lockstep)."""
+        tu, tr = self.fc.limits()
+        self.node.gains = self.fc.gains(self.base_gains)
+        self.node.params = dataclasses.replace(self.base_params, tau_u_max=tu, tau_r_max=tr)
+
+    def serve(self, link: FcLink, timeout_s: float) -> list[Setpoint]:
+        """Take what arrived on ``link``: requests answered, setpoints returned (the
+        companion's only), heartbeats noted."""
+        setpoints, messages = link.receive(timeout_s)
+        now = self.now_s()
+        if link.companion_heartbeats:
+            self.fc.state.on_companion_heartbeat(now)
+            link.companion_heartbeats = 0
+        for msg in messages:
+            target = request_target(msg)
+            if target is not None and (target[0] not in (0, self.vid)
+                                       or target[1] not in (0, PLANT_COMPONENT)):
+                link.drops["not_for_this_vehicle"] += 1
+                continue
+            request = parse_request(msg)
+            if request is None:
+                link.drops["not_a_request"] += 1
+                continue
+            self.server.handle(link.name, request, (msg.get_srcSystem(), msg.get_srcComponent()), now)
+        self.flush(link)
+        return setpoints
+
+    def flush(self, link: FcLink) -> None:
+        for packet in self.server.take(link.name):
+            link.send(packet)
+
+    def accept(self, sp: Setpoint) -> None:
+        reason = self.fc.accept(sp, self.now_s())
+        if reason is not None:
+            self.setpoint_drops[reason] = self.setpoint_drops.get(reason, 0) + 1
+
+    def references(self) -> tuple[Setpoint, bool]:
+        u, r, motors = self.fc.references()
+        return Setpoint(self.node.t_us, u, r), motors
+
+    def poll_gcs(self, wall_clock: bool) -> None:
+        """Ground-station link: requests, then the streams due (wall clock in lockstep)."""
+        link = self.links.get("gcs")
+        if link is None:
+            return
+        now = time.monotonic()
+        if wall_clock and now - self.last_gcs_poll < GCS_POLL_S:
+            return
+        self.last_gcs_poll = now
+        for sp in self.serve(link, 0.0):
+            link.drops["setpoint_from_non_companion"] += 1
+        clock = now if wall_clock else self.now_s()
+        for packet in self.telemetry.packets(link.codec, self.server.rates["gcs"].due(clock)
+                                             + self.server.requested["gcs"]):
+            link.send(packet)
+        self.server.requested["gcs"].clear()
 
     def publish(self, k: int) -> None:
         """Measurement k (and heartbeat / telemetry when due) to the autopilot."""
+        link = self.links["companion"]
+        codec = link.codec
         m = self.node.measurement()
-        self.last_packet = self.port.codec.encode_measurement(m)
-        self.port.send(self.last_packet)
-        codec = self.port.codec
+        self.last_packet = codec.encode_measurement(m)
+        link.send(self.last_packet)
+        names = self.server.requested["companion"]
         if k % self.hb_every == 0:
-            self.port.send(codec.encode_heartbeat(self.mav_type, is_plant=True))
+            names.append("HEARTBEAT")
         if k % self.tel_every == 0:
-            x, y, psi, u, v, r = self.node.truth
-            # ground velocity: the navigation solution's, from measured pose and surge
-            vn, ve = m.surge_mps * math.cos(m.heading_rad), m.surge_mps * math.sin(m.heading_rad)
-            self.port.send(codec.encode_global_position(m.t_us, m.x_m, m.y_m, m.heading_rad,
-                                                        vn, ve, *self.origin))
-            self.port.send(codec.encode_attitude(m.t_us, m.heading_rad, m.yaw_rate_rps))
+            names += ["GLOBAL_POSITION_INT", "ATTITUDE"]
+        if names:
+            for packet in self.telemetry.packets(codec, names):
+                link.send(packet)
+            names.clear()
+        self.flush(link)
+
+    def resend(self) -> None:
+        """Silence from the autopilot: measurement again, and a HEARTBEAT every wall
+        second (a companion starting up waits for one before it commands anything)."""
+        link = self.links["companion"]
+        self.flush(link)
+        link.send(self.last_packet)
+        self.counts["resends"] += 1
+        now = time.monotonic()
+        if now - self.last_resent_heartbeat >= 1.0:
+            self.last_resent_heartbeat = now
+            for packet in self.telemetry.packets(link.codec, ["HEARTBEAT"]):
+                link.send(packet)
+
+    def check_failsafes(self) -> None:
+        self.fc.state.check(self.now_s())
+        self.server.announce()
 
     def record(self) -> None:
         tick = self.node.t_us // self.dt_us
@@ -76,6 +195,8 @@ class PlantProcess:
         if self.truth_pub is not None:
             x, y = self.node.truth[:2]
             self.truth_pub.send(encode_truth(tick, x, y))
+
+    # ---- loops ----------------------------------------------------------------------
 
     def run_lockstep(self) -> dict:
         cpu0 = cpu_times()
@@ -90,20 +211,24 @@ class PlantProcess:
         self.record()
         self.publish(k)
         last_progress = time.monotonic()
+        companion = self.links["companion"]
         while k <= self.n_ticks:
-            signals = [s for s in self.port.signals(RESEND_S) if isinstance(s, Setpoint)]
+            self.poll_gcs(wall_clock=True)
+            signals = self.serve(companion, RESEND_S)
             if not signals:
                 if time.monotonic() - last_progress > STALL_S:
                     raise Stalled(f"plant {self.vid}: no setpoint for tick {k} in {STALL_S:.0f} s")
-                self.port.send(self.last_packet)
-                self.counts["resends"] += 1
+                self.resend()
                 continue
             for sp in signals:
                 tick = sp.t_us // self.dt_us
                 if tick == self.n_ticks and k == self.n_ticks:
                     return  # the autopilot's end-of-run mark
                 if tick == k and k < self.n_ticks:
-                    self.node.advance(sp)
+                    # a dropped setpoint still ends the tick: the vehicle keeps the last one
+                    self.check_failsafes()
+                    self.accept(sp)
+                    self.node.advance(*self.references())
                     k += 1
                     last_progress = time.monotonic()
                     if k < self.n_ticks:
@@ -111,7 +236,7 @@ class PlantProcess:
                     self.publish(k)
                 elif tick < k:
                     self.counts["duplicate_setpoints"] += 1
-                    self.port.send(self.last_packet)
+                    companion.send(self.last_packet)
                 else:
                     self.counts["future_setpoints"] += 1
 
@@ -119,49 +244,65 @@ class PlantProcess:
         spt = self.node.steps_per_tick
         loop = FixedRateLoop(self.node.dt)
         self.publish(0)
-        setpoint = self._first_setpoint()
+        self._first_setpoint()
+        companion = self.links["companion"]
         loop.start()
         for step in range(self.n_ticks * spt):
-            for sp in self.port.signals(0.0):
-                if isinstance(sp, Setpoint) and sp.t_us >= setpoint.t_us:
-                    setpoint = sp
+            for sp in self.serve(companion, 0.0):
+                self.accept(sp)
+            self.poll_gcs(wall_clock=False)
+            self.check_failsafes()
             if step % spt == 0:
                 self.record()
-            self.node.step(setpoint)
+            setpoint, motors = self.references()
+            self.node.step(setpoint, motors)
             if (step + 1) % spt == 0:
                 self.publish((step + 1) // spt)
             loop.wait()
         wall = time.monotonic() - loop.t0
         return dict(loop.stats(), wall_s=wall, sim_s=self.n_ticks * self.dt_us * 1e-6)
 
-    def _first_setpoint(self) -> Setpoint:
-        """Real time starts when the autopilot answers measurement 0 (as guided mode
-        engages when the companion computer commands it): until then the vehicle
-        holds at t = 0 and repeats measurement 0, so a slow-starting autopilot
-        misses no tick."""
+    def _first_setpoint(self) -> None:
+        """Real time starts when the autopilot sends its first setpoint (after arming
+        and GUIDED): until then the vehicle holds at t = 0, serves its links and
+        repeats measurement 0, so a slow-starting autopilot misses no tick."""
         t0 = time.monotonic()
+        companion = self.links["companion"]
         while time.monotonic() - t0 < STALL_S:
-            setpoints = [s for s in self.port.signals(RESEND_S) if isinstance(s, Setpoint)]
+            self.poll_gcs(wall_clock=True)
+            setpoints = self.serve(companion, RESEND_S)
             if setpoints:
-                return setpoints[-1]
-            self.port.send(self.last_packet)
-            self.counts["resends"] += 1
+                for sp in setpoints:
+                    self.accept(sp)
+                return
+            self.resend()
         raise Stalled(f"plant {self.vid}: no setpoint from the autopilot in {STALL_S:.0f} s")
 
     def finish(self, loop_stats: dict | None) -> None:
+        fc = self.fc
         stats = {"saturated_steps": self.node.saturated_steps, "steps": self.node.steps,
-                 "counts": self.counts, "link": self.port.counters(), "loop": loop_stats}
+                 "counts": self.counts, "loop": loop_stats,
+                 "links": {n: link.counters() for n, link in self.links.items()},
+                 "setpoint_drops": self.setpoint_drops,
+                 "events": [e._asdict() for e in fc.state.events],
+                 "param_changes": [c._asdict() for c in fc.params.changes],
+                 "refused_commands": self.server.refused_commands}
         write_rows(self.run_dir, f"plant-{self.vid}", self.truth, stats)
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()
+        self.tlog.close()
+        if self.truth_pub is not None:
+            self.truth_pub.close()
 
 
 def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
-    proc = PlantProcess(loaded, vehicle_id, run_dir)
+    proc = PlantProcess(loaded, vehicle_id, run_dir, mode)
     try:
         mark_ready(run_dir, f"plant-{vehicle_id}")
         loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish(loop_stats)
     finally:
-        proc.port.close()
-        if proc.truth_pub is not None:
-            proc.truth_pub.close()
+        proc.close()
     return 0

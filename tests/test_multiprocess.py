@@ -98,6 +98,8 @@ for path in sys.argv[1:]:
         seen["t"].append(m._timestamp)
         if kind == "HEARTBEAT":
             seen["components"].add(m.get_srcComponent())
+            if m.get_srcComponent() == 1 and m.base_mode & 128 and m.base_mode & 8:
+                seen["hb_armed_guided"] = seen.get("hb_armed_guided", 0) + 1   # SAFETY_ARMED, GUIDED
             key = "hb_%d" % m.get_srcComponent()
             seen[key] = seen.get(key, 0) + 1
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
@@ -114,7 +116,7 @@ print(json.dumps(out))
 
 def test_tlogs_are_read_by_pymavlink(tmp_path):
     _run(tmp_path / "run", "lockstep", "--duration", "5")
-    tlogs = sorted((tmp_path / "run" / "mavlink").glob("*.tlog"))
+    tlogs = sorted((tmp_path / "run" / "mavlink").glob("vehicle-*.tlog"))
     assert [p.name for p in tlogs] == [f"vehicle-{i}.tlog" for i in (1, 2, 3)]
     out = subprocess.run([sys.executable, "-c", TLOG_READER, *map(str, tlogs)],
                          capture_output=True, text=True, timeout=60, check=True)
@@ -131,6 +133,25 @@ def test_tlogs_are_read_by_pymavlink(tmp_path):
         assert types["GLOBAL_POSITION_INT"] >= 8 and types["ATTITUDE"] >= 8
         assert types["NAMED_VALUE_FLOAT"] >= 4 * 10
         assert seen["monotonic"]
+        # the companion's start sequence, answered: mission upload, arming, GUIDED
+        assert types["MISSION_COUNT"] >= 1 and types["MISSION_ACK"] >= 1
+        assert types["COMMAND_LONG"] >= 2 and types["COMMAND_ACK"] >= 2
+        assert types["MISSION_ITEM_INT"] == types["MISSION_REQUEST_INT"] > 10
+        assert seen["hb_armed_guided"] >= 4   # the vehicle's real state after the start
+
+
+def test_flight_controller_tlog_records_the_vehicle_side(tmp_path):
+    _run(tmp_path / "run", "lockstep", "--duration", "5")
+    tlogs = sorted((tmp_path / "run" / "mavlink").glob("fc-*.tlog"))
+    assert [p.name for p in tlogs] == [f"fc-{i}.tlog" for i in (1, 2, 3)]
+    out = subprocess.run([sys.executable, "-c", TLOG_READER, *map(str, tlogs)],
+                         capture_output=True, text=True, timeout=60, check=True)
+    for vid, (name, seen) in enumerate(sorted(json.loads(out.stdout).items()), start=1):
+        types = seen["types"]
+        assert "BAD_DATA" not in types and seen["systems"] == [vid]
+        assert types["ODOMETRY"] >= 51 and types["SET_POSITION_TARGET_LOCAL_NED"] >= 50
+        assert types["STATUSTEXT"] >= 3      # mission stored, armed, mode GUIDED
+        assert seen["hb_armed_guided"] >= 4
 
 
 def _start_harness(tmp_path, duration="3000"):
@@ -219,7 +240,7 @@ def test_standalone_processes_find_each_other_from_the_config(tmp_path):
     assert [p.returncode for p in procs] == [0] * 7, errs
     assert (tmp_path / "router.jsonl").exists()
     assert sorted(p.name for p in (tmp_path / "mavlink").iterdir()) == [
-        "vehicle-1.tlog", "vehicle-2.tlog", "vehicle-3.tlog"]
+        "fc-1.tlog", "fc-2.tlog", "fc-3.tlog", "vehicle-1.tlog", "vehicle-2.tlog", "vehicle-3.tlog"]
 
 
 def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):

@@ -1,0 +1,122 @@
+"""What a companion computer does before it commands its vehicle (DESIGN.md section 3):
+wait for the vehicle's HEARTBEAT, upload the vehicle's lane as its mission (so a
+ground station's map draws every path), arm (MAV_CMD_COMPONENT_ARM_DISARM) and ask
+for GUIDED (MAV_CMD_DO_SET_MODE), each confirmed by the vehicle's answer and sent
+again on silence. A refusal is reported with the vehicle's STATUSTEXT reason; no
+answer within the time limit is an error naming the step.
+"""
+from __future__ import annotations
+
+import time
+
+from comms.mavlink_codec import PLANT_COMPONENT
+from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, MODE_FLAG_CUSTOM,
+                                   RESULTS, global_from_local)
+from runtime.node_io import Stalled
+
+RETRY_S = 0.5
+LANE_STEP_M = 10.0     # mission waypoints along the lane every this many metres of centre lane
+KEEP = frozenset({"COMMAND_ACK", "STATUSTEXT", "MISSION_REQUEST_INT", "MISSION_REQUEST",
+                  "MISSION_ACK"})
+
+
+def lane_waypoints(lane, length_m: float, origin) -> list[tuple[int, int, float]]:
+    """The lane as (lat_e7, lon_e7, alt_m) waypoints, every LANE_STEP_M of centre lane."""
+    n = max(1, int(length_m // LANE_STEP_M))
+    out = []
+    for k in range(n + 1):
+        x, y, _, _ = lane.point_and_derivative(min(length_m, k * LANE_STEP_M))
+        lat, lon = global_from_local(x, y, origin[0], origin[1])
+        out.append((round(lat * 1e7), round(lon * 1e7), origin[2]))   # [deg] -> [deg * 1e7]
+    return out
+
+
+class BringUp:
+    """Runs the start sequence over ``proc``'s MAVLink port (an AutopilotProcess:
+    ``drain_mavlink`` keeps measurements that arrive meanwhile)."""
+
+    def __init__(self, proc, codec, timeout_s: float, now=time.monotonic):
+        self.proc, self.codec, self.timeout_s, self.now = proc, codec, timeout_s, now
+        self.target = (proc.vid, PLANT_COMPONENT)
+        self.reasons: list[str] = []
+        self._last_hb = -1e9
+
+    def _poll(self, timeout_s: float) -> list:
+        """Messages kept by the receiver (acks, requests, texts); heartbeat every second."""
+        port = self.proc.port
+        if self.now() - self._last_hb >= 1.0:
+            port.send(self.proc.heartbeat_packet())
+            self._last_hb = self.now()
+        self.proc.drain_mavlink(timeout_s)
+        out, port.receiver.inbox = port.receiver.inbox, []
+        for msg in out:
+            if msg.get_type() == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+                self.reasons.append(text.rstrip("\x00"))
+        return out
+
+    def _until(self, what: str, send, done) -> None:
+        """Send, then wait for ``done(msg)``; re-send every RETRY_S until the deadline."""
+        deadline = self.now() + self.timeout_s
+        while self.now() < deadline:
+            send()
+            end = self.now() + RETRY_S
+            while self.now() < end:
+                for msg in self._poll(min(0.05, max(0.0, end - self.now()))):
+                    verdict = done(msg)
+                    if verdict is True:
+                        return
+                    if verdict == "progress":   # the exchange goes on: no re-send yet
+                        end = self.now() + RETRY_S
+                        continue
+                    if isinstance(verdict, str):
+                        raise Stalled(f"autopilot {self.proc.vid}: {what} refused ({verdict})"
+                                      + (f": {self.reasons[-1]}" if self.reasons else ""))
+        raise Stalled(f"autopilot {self.proc.vid}: no answer to {what} in {self.timeout_s:.0f} s")
+
+    def wait_heartbeat(self) -> None:
+        port = self.proc.port
+        deadline = self.now() + self.timeout_s
+        while self.now() < deadline:
+            self._poll(0.05)
+            hb = port.receiver.last_heartbeat
+            if hb is not None and hb.component_id == PLANT_COMPONENT:
+                return
+        raise Stalled(f"autopilot {self.proc.vid}: no HEARTBEAT from vehicle "
+                      f"{self.proc.vid} in {self.timeout_s:.0f} s")
+
+    def command(self, what: str, command: int, *params: float) -> None:
+        def done(msg):
+            if msg.get_type() != "COMMAND_ACK" or msg.command != command:
+                return None
+            if msg.result == RESULTS["accepted"]:
+                return True
+            if msg.result == RESULTS["temporarily_rejected"]:
+                return None   # try again (the vehicle is not ready yet)
+            names = {v: k for k, v in RESULTS.items()}
+            return names.get(msg.result, str(msg.result))
+        self._until(what, lambda: self.proc.port.send(self.codec.command_long(
+            self.target, command, *params)), done)
+
+    def upload(self, items) -> None:
+        """MISSION_COUNT, then every item the vehicle asks for, until its MISSION_ACK."""
+        codec, port = self.codec, self.proc.port
+
+        def done(msg):
+            kind = msg.get_type()
+            if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and 0 <= msg.seq < len(items):
+                port.send(codec.mission_item(msg.seq, len(items), *items[msg.seq],
+                                             target=self.target))
+                return "progress"
+            if kind == "MISSION_ACK":
+                return True if msg.type == 0 else f"MAV_MISSION_RESULT {msg.type}"
+            return None
+        self._until("mission upload", lambda: port.send(codec.mission_count(len(items), self.target)),
+                    done)
+
+    def run(self, items) -> None:
+        self.wait_heartbeat()
+        self.upload(items)
+        self.command("arming", CMD_ARM_DISARM, 1.0)
+        self.command("GUIDED", CMD_DO_SET_MODE, float(MODE_FLAG_CUSTOM),
+                     float(self.codec.mode_number("GUIDED")))

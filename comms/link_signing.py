@@ -1,0 +1,39 @@
+"""MAVLink 2 signing of a vehicle's links (both ends), from the scenario's key files.
+
+``mavlink.signing``: with ``enabled``, the companion link is signed with the key in
+``companion_key_file`` and the ground-station link with ``gcs_key_file`` (unsigned if
+empty). Key paths are relative to the scenario file; ``generate = true`` uses
+throwaway keys the harness wrote into ``<run_dir>/keys/`` instead. Keys are never
+logged. Link ids: 0 on the companion link, 1 on the GCS link.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from comms.mavlink_signing import Signer, Verifier, load_key
+
+GENERATED = {"companion": "companion.key", "gcs": "gcs.key"}
+LINK_IDS = {"companion": 0, "gcs": 1}
+
+
+def key_path(loaded, run_dir, link: str) -> Path | None:
+    cfg = loaded.scenario.mavlink.signing
+    if not cfg.enabled:
+        return None
+    if cfg.generate:
+        return Path(run_dir) / "keys" / GENERATED[link]
+    name = cfg.companion_key_file if link == "companion" else cfg.gcs_key_file
+    return (loaded.source.parent / name).resolve() if name else None
+
+
+def link_signing(loaded, run_dir) -> dict[str, dict]:
+    """{link: {"signer": Signer, "verifier": Verifier}} for the signed links."""
+    out = {}
+    for link in GENERATED:
+        path = key_path(loaded, run_dir, link)
+        if path is not None:
+            key = load_key(path)
+            out[link] = {"signer": Signer(key, LINK_IDS[link], time.time),
+                         "verifier": Verifier(key, time.time)}
+    return out

@@ -1,0 +1,290 @@
+"""MAVLink 2 face of a vehicle's flight controller (DESIGN.md section 3): what a ground
+station or a companion computer sends it, and what it answers.
+
+Like comms/mavlink_codec.py this is MAVLink-only code (pymavlink's common dialect);
+the vehicle's logic (sil/firmware) sees typed requests and SI units.
+
+Mode numbers (HEARTBEAT.custom_mode) follow the ArduPilot firmware that ground
+stations map a vehicle type to, so MAVProxy and QGroundControl name them right:
+a surface boat (MAV_TYPE_SURFACE_BOAT, 11) uses ArduPilot Rover's numbers (HOLD 4,
+GUIDED 15); a submarine (MAV_TYPE_SUBMARINE, 12) ArduSub's (POSHOLD 16 is our HOLD,
+GUIDED 4). base_mode always has CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed
+and GUIDED_ENABLED in GUIDED. The common dialect of pymavlink 2.4.50 has no
+AVAILABLE_MODES / CURRENT_MODE (standard modes), so they are not sent.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+from pymavlink.dialects.v20 import common as _mav
+
+from comms.mavlink_codec import MAV_TYPES, MavlinkCodec, _ms_from_us
+from comms.mavlink_codec import _global_from_local as global_from_local
+
+# custom_mode numbers per vehicle type: {mode name: number}; names as the GCS shows them
+CUSTOM_MODES = {
+    "surface_boat": {"HOLD": 4, "GUIDED": 15},     # ArduPilot Rover
+    "submarine": {"POSHOLD": 16, "GUIDED": 4},     # ArduSub
+}
+HOLD_NAME = {"surface_boat": "HOLD", "submarine": "POSHOLD"}
+
+CMD_ARM_DISARM = _mav.MAV_CMD_COMPONENT_ARM_DISARM              # 400
+CMD_DO_SET_MODE = _mav.MAV_CMD_DO_SET_MODE                      # 176
+CMD_SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL    # 511
+CMD_REQUEST_MESSAGE = _mav.MAV_CMD_REQUEST_MESSAGE              # 512
+CMD_REQUEST_CAPABILITIES = _mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES  # 520
+MSG_SET_MODE = _mav.MAVLINK_MSG_ID_SET_MODE  # COMMAND_ACK.command for a SET_MODE message (as ArduPilot)
+ARM_FORCE_MAGIC = 21196                      # param2 of an arm/disarm that skips checks
+MODE_FLAG_CUSTOM = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # DO_SET_MODE param1 / SET_MODE base_mode
+
+RESULTS = {"accepted": _mav.MAV_RESULT_ACCEPTED, "denied": _mav.MAV_RESULT_DENIED,
+           "failed": _mav.MAV_RESULT_FAILED, "unsupported": _mav.MAV_RESULT_UNSUPPORTED,
+           "temporarily_rejected": _mav.MAV_RESULT_TEMPORARILY_REJECTED}
+SEVERITY = {"critical": _mav.MAV_SEVERITY_CRITICAL, "warning": _mav.MAV_SEVERITY_WARNING,
+            "notice": _mav.MAV_SEVERITY_NOTICE, "info": _mav.MAV_SEVERITY_INFO}
+SYSTEM_STATUS = {"standby": _mav.MAV_STATE_STANDBY, "active": _mav.MAV_STATE_ACTIVE,
+                 "critical": _mav.MAV_STATE_CRITICAL}
+PARAM_TYPES = {"REAL32": _mav.MAV_PARAM_TYPE_REAL32, "INT32": _mav.MAV_PARAM_TYPE_INT32}
+
+# Streams a GCS can set by SET_MESSAGE_INTERVAL (message id -> name) and by the older
+# REQUEST_DATA_STREAM (stream id -> names, grouped as ArduPilot groups them).
+STREAM_IDS = {0: "HEARTBEAT", 1: "SYS_STATUS", 24: "GPS_RAW_INT", 30: "ATTITUDE",
+              32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT", 74: "VFR_HUD",
+              242: "HOME_POSITION"}
+STREAM_NUMBERS = {name: mid for mid, name in STREAM_IDS.items()}
+DATA_STREAMS = {
+    _mav.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
+    _mav.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    _mav.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    _mav.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+}
+DATA_STREAMS[_mav.MAV_DATA_STREAM_ALL] = tuple(n for g in DATA_STREAMS.values() for n in g)
+# the messages a vehicle sends once on MAV_CMD_REQUEST_MESSAGE (besides the streams)
+REQUESTABLE = set(STREAM_NUMBERS) | {"AUTOPILOT_VERSION"}
+REQUESTABLE_IDS = {**STREAM_IDS, 148: "AUTOPILOT_VERSION"}
+
+# what the plant reads besides setpoints (a receiver's ``wanted`` set)
+VEHICLE_REQUESTS = frozenset({
+    "SET_POSITION_TARGET_LOCAL_NED", "HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_MODE",
+    "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_REQUEST_LIST",
+    "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT", "MISSION_ITEM_INT",
+    "MISSION_CLEAR_ALL", "MISSION_ACK", "REQUEST_DATA_STREAM"})
+MISSION_ITEM_WAYPOINT = _mav.MAV_CMD_NAV_WAYPOINT
+MISSION_FRAME = _mav.MAV_FRAME_GLOBAL_INT
+MISSION_RESULTS = {"accepted": _mav.MAV_MISSION_ACCEPTED, "denied": _mav.MAV_MISSION_DENIED,
+                   "error": _mav.MAV_MISSION_ERROR, "invalid_sequence": _mav.MAV_MISSION_INVALID_SEQUENCE,
+                   "no_space": _mav.MAV_MISSION_NO_SPACE, "unsupported": _mav.MAV_MISSION_UNSUPPORTED}
+MISSION_TYPE_MISSION = _mav.MAV_MISSION_TYPE_MISSION
+_CAPABILITIES = (_mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | _mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                 | _mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | _mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+_SENSORS = (_mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | _mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | _mav.MAV_SYS_STATUS_SENSOR_GPS | _mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | _mav.FIRMWARE_VERSION_TYPE_DEV  # 0.1.0 dev
+_UINT16_UNKNOWN = 65535
+
+
+class Command(NamedTuple):
+    """COMMAND_LONG / COMMAND_INT, or a message answered like one (SET_MODE)."""
+
+    command: int
+    params: tuple[float, ...]   # param1..param7 (COMMAND_INT: x, y as given, z)
+    target_system: int
+    target_component: int
+
+
+class ParamRequest(NamedTuple):
+    kind: str                   # "list" | "read" | "set"
+    name: str = ""              # read by name (index -1) / set
+    index: int = -1
+    value: float = math.nan
+    param_type: int = 0
+
+
+class MissionRequest(NamedTuple):
+    kind: str                   # "list" | "item" | "count" | "upload_item" | "clear" | "ack"
+    seq: int = 0
+    count: int = 0
+    mission_type: int = 0
+    item: tuple = ()            # upload_item: (frame, command, x_e7, y_e7, z)
+    legacy: bool = False        # MISSION_REQUEST (float items) rather than MISSION_REQUEST_INT
+
+
+class StreamRequest(NamedTuple):
+    names: tuple[str, ...]
+    rate_hz: float              # 0: stop
+
+
+def _text(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamRequest | None:
+    """A typed request from a GCS or companion message; None for anything else."""
+    kind = msg.get_type()
+    if kind == "COMMAND_LONG":
+        return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5,
+                                     msg.param6, msg.param7), msg.target_system, msg.target_component)
+    if kind == "COMMAND_INT":
+        return Command(msg.command, (msg.param1, msg.param2, msg.param3, msg.param4,
+                                     float(msg.x), float(msg.y), msg.z),
+                       msg.target_system, msg.target_component)
+    if kind == "SET_MODE":   # answered as MAV_CMD_DO_SET_MODE, acked with command = 11
+        return Command(MSG_SET_MODE, (float(msg.base_mode), float(msg.custom_mode)) + (0.0,) * 5,
+                       msg.target_system, 0)
+    if kind == "PARAM_REQUEST_LIST":
+        return ParamRequest("list")
+    if kind == "PARAM_REQUEST_READ":
+        return ParamRequest("read", _text(msg.param_id), msg.param_index)
+    if kind == "PARAM_SET":
+        return ParamRequest("set", _text(msg.param_id), -1, msg.param_value, msg.param_type)
+    if kind == "MISSION_REQUEST_LIST":
+        return MissionRequest("list", mission_type=msg.mission_type)
+    if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+        return MissionRequest("item", msg.seq, mission_type=msg.mission_type,
+                              legacy=kind == "MISSION_REQUEST")
+    if kind == "MISSION_COUNT":
+        return MissionRequest("count", count=msg.count, mission_type=msg.mission_type)
+    if kind == "MISSION_ITEM_INT":
+        return MissionRequest("upload_item", msg.seq, mission_type=msg.mission_type,
+                              item=(msg.frame, msg.command, msg.x, msg.y, msg.z))
+    if kind == "MISSION_CLEAR_ALL":
+        return MissionRequest("clear", mission_type=msg.mission_type)
+    if kind == "MISSION_ACK":
+        return MissionRequest("ack", mission_type=msg.mission_type)
+    if kind == "REQUEST_DATA_STREAM":
+        names = DATA_STREAMS.get(msg.req_stream_id, ())
+        return StreamRequest(names, float(msg.req_message_rate) if msg.start_stop else 0.0)
+    return None
+
+
+def request_target(msg: Any) -> tuple[int, int] | None:
+    """(target_system, target_component) of a request, None if it has none (broadcast)."""
+    ts = getattr(msg, "target_system", None)
+    return None if ts is None else (ts, getattr(msg, "target_component", 0))
+
+
+class VehicleCodec(MavlinkCodec):
+    """Encoder of a flight controller's answers and telemetry (one component).
+
+    Rare messages are packed by pymavlink in this component's sequence; their field
+    conversions (SI -> MAVLink units) are commented where they happen."""
+
+    def __init__(self, system_id: int, component_id: int, vehicle_type: str):
+        super().__init__(system_id, component_id)
+        if vehicle_type not in CUSTOM_MODES:
+            raise ValueError(f"vehicle type {vehicle_type!r} not one of {sorted(CUSTOM_MODES)}")
+        self.vehicle_type = vehicle_type
+        self.mav_type = MAV_TYPES[vehicle_type]
+        self.modes = CUSTOM_MODES[vehicle_type]
+
+    def pack(self, msg: Any) -> bytes:
+        mav = self.mav
+        packet = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(packet)
+        return packet
+
+    def mode_number(self, mode_name: str) -> int:
+        """custom_mode of an abstract mode ("HOLD" or "GUIDED")."""
+        return self.modes[HOLD_NAME[self.vehicle_type] if mode_name == "HOLD" else mode_name]
+
+    def mode_named(self, custom_mode: int) -> str | None:
+        """Abstract mode ("HOLD" / "GUIDED") of a custom_mode number, None if unknown."""
+        for name, number in self.modes.items():
+            if number == custom_mode:
+                return "GUIDED" if name == "GUIDED" else "HOLD"
+        return None
+
+    def vehicle_heartbeat(self, armed: bool, mode_name: str, status: str) -> bytes:
+        base = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if armed:
+            base |= _mav.MAV_MODE_FLAG_SAFETY_ARMED
+        if mode_name == "GUIDED":
+            base |= _mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        return self.pack(self.mav.heartbeat_encode(self.mav_type, _mav.MAV_AUTOPILOT_GENERIC, base,
+                                                   self.mode_number(mode_name), SYSTEM_STATUS[status]))
+
+    def command_ack(self, command: int, result: str, target: tuple[int, int]) -> bytes:
+        return self.pack(self.mav.command_ack_encode(command, RESULTS[result], 0, 0, *target))
+
+    def statustext(self, severity: str, text: str) -> bytes:
+        raw = text.encode("ascii", "replace")[:50]
+        return self.pack(self.mav.statustext_encode(SEVERITY[severity], raw))
+
+    def param_value(self, name: str, value: float, kind: str, count: int, index: int) -> bytes:
+        return self.pack(self.mav.param_value_encode(name.encode("ascii"), float(value),
+                                                     PARAM_TYPES[kind], count, index))
+
+    def sys_status(self, healthy: bool, drops: int, frames: int) -> bytes:
+        health = _SENSORS if healthy else _SENSORS & ~_mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        rate = min(10000, round(10000 * drops / frames)) if frames else 0  # [fraction] -> [c%]
+        return self.pack(self.mav.sys_status_encode(
+            _SENSORS, _SENSORS, health, 0, _UINT16_UNKNOWN, -1, -1,  # load, battery: unknown
+            rate, min(drops, _UINT16_UNKNOWN), 0, 0, 0, 0))
+
+    def gps_raw(self, t_us: int, x_m: float, y_m: float, vn: float, ve: float, sigma_m: float,
+                origin: tuple[float, float, float]) -> bytes:
+        lat, lon = global_from_local(x_m, y_m, origin[0], origin[1])
+        speed = math.hypot(vn, ve)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000  # [rad] -> [cdeg]
+        return self.pack(self.mav.gps_raw_int_encode(
+            int(t_us), _mav.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7),
+            round(origin[2] * 1000.0), 100, _UINT16_UNKNOWN,       # alt [m] -> [mm]; HDOP 1.0
+            min(round(speed * 100.0), 65534), cog, 12,              # [m/s] -> [cm/s]
+            0, min(round(sigma_m * 1000.0), 2**32 - 1)))            # h_acc [m] -> [mm]
+
+    def local_position(self, t_us: int, x_m: float, y_m: float, vn: float, ve: float) -> bytes:
+        return self.pack(self.mav.local_position_ned_encode(_ms_from_us(t_us), x_m, y_m, 0.0,
+                                                            vn, ve, 0.0))
+
+    def vfr_hud(self, water_speed: float, vn: float, ve: float, heading_rad: float,
+                throttle: float, alt_m: float) -> bytes:
+        hdg = round(math.degrees(heading_rad % (2.0 * math.pi))) % 360   # [rad] -> [deg]
+        return self.pack(self.mav.vfr_hud_encode(water_speed, math.hypot(vn, ve), hdg,
+                                                 max(-100, min(100, round(throttle * 100.0))),
+                                                 alt_m, 0.0))
+
+    def home_position(self, t_us: int, x_m: float, y_m: float,
+                      origin: tuple[float, float, float]) -> bytes:
+        lat, lon = global_from_local(x_m, y_m, origin[0], origin[1])
+        return self.pack(self.mav.home_position_encode(
+            round(lat * 1e7), round(lon * 1e7), round(origin[2] * 1000.0),  # [deg]->[1e7 deg], [m]->[mm]
+            x_m, y_m, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(t_us)))
+
+    def autopilot_version(self) -> bytes:
+        return self.pack(self.mav.autopilot_version_encode(
+            _CAPABILITIES, _SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.system_id))
+
+    def command_long(self, target: tuple[int, int], command: int, *params: float) -> bytes:
+        p = (tuple(float(x) for x in params) + (0.0,) * 7)[:7]
+        return self.pack(self.mav.command_long_encode(*target, command, 0, *p))
+
+    def mission_count(self, count: int, target: tuple[int, int], mission_type: int = 0) -> bytes:
+        return self.pack(self.mav.mission_count_encode(*target, count, mission_type))
+
+    def mission_request_int(self, seq: int, target: tuple[int, int]) -> bytes:
+        return self.pack(self.mav.mission_request_int_encode(*target, seq, MISSION_TYPE_MISSION))
+
+    def mission_ack(self, result: str, target: tuple[int, int], mission_type: int = 0) -> bytes:
+        return self.pack(self.mav.mission_ack_encode(*target, MISSION_RESULTS[result], mission_type))
+
+    def mission_item(self, seq: int, count: int, lat_e7: int, lon_e7: int, alt_m: float,
+                     target: tuple[int, int], legacy: bool = False) -> bytes:
+        """Waypoint ``seq`` of a mission (seq 0 is home, as ArduPilot stores it)."""
+        if legacy:  # MISSION_REQUEST: float degrees
+            return self.pack(self.mav.mission_item_encode(
+                *target, seq, _mav.MAV_FRAME_GLOBAL, MISSION_ITEM_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                lat_e7 * 1e-7, lon_e7 * 1e-7, alt_m, MISSION_TYPE_MISSION))
+        return self.pack(self.mav.mission_item_int_encode(
+            *target, seq, MISSION_FRAME, MISSION_ITEM_WAYPOINT, 0, 1, 0, 0, 0, 0,
+            lat_e7, lon_e7, alt_m, MISSION_TYPE_MISSION))
+
+
+def crc_extra_of(frame: bytes) -> int:
+    """CRC_EXTRA of the message in an unsigned MAVLink 2 frame (for signing it)."""
+    return _mav.mavlink_map[frame[7] | frame[8] << 8 | frame[9] << 16].crc_extra

@@ -1,0 +1,97 @@
+"""The flight controller's two MAVLink links and their defences (DESIGN.md section 3).
+
+- ``companion``: the CPF autopilot. Accepted only from its system id (= vehicle id)
+  and MAV_COMP_ID_ONBOARD_COMPUTER, and from the address the link was set up with
+  (unless MAVLink 2 signing is on: then the signature is the identity).
+- ``gcs``: a ground station, reached at ``endpoints.gcs``; this end sends from its
+  own socket and listens there for replies (as QGroundControl and MAVProxy expect).
+  Only system id 255 is accepted here; setpoints never are.
+
+Every datagram dropped is counted per link and reason (``drops``); nothing from a
+dropped datagram reaches the vehicle. With signing on, the signature is verified
+(HMAC first, then the replay rule: comms/mavlink_signing.py) before anything in the
+frame is trusted.
+"""
+from __future__ import annotations
+
+from collections import Counter
+
+from comms.mavlink_codec import AUTOPILOT_COMPONENT, MavlinkReceiver
+from comms.mavlink_signing import Signer, Verifier
+from comms.mavlink_udp import UdpEndpoint
+from comms.mavlink_vehicle import VEHICLE_REQUESTS, VehicleCodec, crc_extra_of
+from runtime.signals import Setpoint
+
+GCS_SYSTEM = 255
+_SETPOINT_ID = 84   # SET_POSITION_TARGET_LOCAL_NED
+_HEARTBEAT_ID = 0
+
+
+class FcLink:
+    def __init__(self, name: str, vehicle_id: int, endpoint: UdpEndpoint, codec: VehicleCodec,
+                 fixed_peer: tuple[str, int] | None = None, signer: Signer | None = None,
+                 verifier: Verifier | None = None):
+        self.name, self.vid = name, vehicle_id
+        self.endpoint, self.codec = endpoint, codec
+        self.fixed_peer = fixed_peer if verifier is None else None
+        self.signer, self.verifier = signer, verifier
+        companion = name == "companion"
+        self.receiver = MavlinkReceiver(expected_system=vehicle_id if companion else GCS_SYSTEM,
+                                        wanted=VEHICLE_REQUESTS,
+                                        keep=VEHICLE_REQUESTS - {"SET_POSITION_TARGET_LOCAL_NED"})
+        self.drops: Counter[str] = Counter()
+        self.frames = 0
+        self.companion_heartbeats = 0
+
+    def send(self, packet: bytes) -> None:
+        if self.signer is not None:
+            packet = self.signer.sign(packet, crc_extra_of(packet))
+        self.endpoint.send(packet)
+
+    def receive(self, timeout_s: float) -> tuple[list[Setpoint], list]:
+        """(setpoints, other messages) of what arrived within ``timeout_s``; the
+        messages are pymavlink objects from an accepted source."""
+        setpoints: list[Setpoint] = []
+        rx = self.receiver
+        for datagram, address in self.endpoint.recv_from(timeout_s):
+            self.frames += 1
+            reason = self._screen(datagram, address)
+            if reason is not None:
+                self.drops[reason] += 1
+                continue
+            before = rx.counters["heartbeat"], rx.counters["wrong_system"]
+            for sig in rx.feed_signals(datagram):
+                if isinstance(sig, Setpoint):
+                    setpoints.append(sig)
+                else:
+                    self.drops["not_a_request"] += 1
+            if rx.counters["wrong_system"] != before[1]:
+                self.drops["wrong_system"] += 1
+            if rx.counters["heartbeat"] != before[0] and self.name == "companion":
+                self.companion_heartbeats += 1
+        messages, rx.inbox = rx.inbox, []
+        return setpoints, messages
+
+    def _screen(self, d: bytes, address) -> str | None:
+        """Why a datagram is dropped before parsing, or None."""
+        if self.verifier is not None:
+            reason = self.verifier.check(d)
+            if reason is not None:
+                return f"signing_{reason}"
+        elif self.fixed_peer is not None and address != self.fixed_peer:
+            return "wrong_address"
+        if len(d) >= 12 and d[0] == 0xFD:
+            msg_id = d[7] | d[8] << 8 | d[9] << 16
+            if msg_id == _SETPOINT_ID and (self.name != "companion" or d[6] != AUTOPILOT_COMPONENT):
+                return "setpoint_from_non_companion"
+            if msg_id == _HEARTBEAT_ID and self.name == "companion" and d[6] != AUTOPILOT_COMPONENT:
+                return "wrong_component"
+        return None
+
+    def counters(self) -> dict:
+        rx = self.receiver
+        return {"frames": self.frames, "drops": dict(self.drops),
+                "mavlink": dict(rx.counters), "udp": dict(self.endpoint.counters)}
+
+    def close(self) -> None:
+        self.endpoint.close()

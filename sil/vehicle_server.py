@@ -1,0 +1,192 @@
+"""The flight controller's MAVLink services: commands, parameters, mission, streams.
+
+Wiring only (DESIGN.md section 3): typed requests from comms/mavlink_vehicle.py go
+to the FlightController (sil/flight_controller.py) and the mission store; every
+answer is a packet for the link the request came on. Events of the state machine
+(arming, mode changes, failsafes, refusals) become STATUSTEXT on every link.
+
+Links are named: "companion" (the CPF autopilot) and "gcs" (a ground station).
+"""
+from __future__ import annotations
+
+import math
+
+from comms.mavlink_vehicle import (MODE_FLAG_CUSTOM, CMD_ARM_DISARM, CMD_DO_SET_MODE,
+                                   CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
+                                   CMD_SET_MESSAGE_INTERVAL, MISSION_TYPE_MISSION, MSG_SET_MODE,
+                                   REQUESTABLE_IDS, STREAM_IDS, Command, MissionRequest,
+                                   ParamRequest, StreamRequest, VehicleCodec)
+from sil.firmware.mission import MissionStore
+from sil.firmware.state import Mode
+from sil.firmware.streams import StreamRates
+from sil.flight_controller import TELEMETRY_PARAMS, FlightController
+
+_SEVERITY = {"failsafe": "critical", "refused": "warning", "failsafe_cleared": "notice"}
+
+
+class VehicleServer:
+    """Answers requests; ``packets`` gathers what to send, per link, until taken."""
+
+    def __init__(self, fc: FlightController, codecs: dict[str, VehicleCodec],
+                 rates: dict[str, StreamRates], on_params=None):
+        self.fc, self.codecs, self.rates = fc, codecs, rates
+        self.mission = MissionStore()
+        self.on_params = on_params          # called after an accepted PARAM_SET
+        self.out: dict[str, list[bytes]] = {name: [] for name in codecs}
+        self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
+        self._announced = 0
+        self.refused_commands = 0
+
+    # ---- what goes out ------------------------------------------------------------
+
+    def take(self, link: str) -> list[bytes]:
+        self.announce()
+        out, self.out[link] = self.out[link], []
+        return out
+
+    def announce(self) -> None:
+        """STATUSTEXT for every state-machine event not yet announced, on every link."""
+        events = self.fc.state.events
+        for ev in events[self._announced:]:
+            for name, codec in self.codecs.items():
+                self.out[name].append(codec.statustext(_SEVERITY.get(ev.kind, "info"), ev.text))
+        self._announced = len(events)
+
+    def say(self, link: str, severity: str, text: str) -> None:
+        self.out[link].append(self.codecs[link].statustext(severity, text))
+
+    # ---- requests -----------------------------------------------------------------
+
+    def handle(self, link: str, request, source: tuple[int, int], t_s: float) -> None:
+        """One typed request from ``source`` (system, component) on ``link``."""
+        if isinstance(request, Command):
+            self._command(link, request, source, t_s)
+        elif isinstance(request, ParamRequest):
+            self._param(link, request, source, t_s)
+        elif isinstance(request, MissionRequest):
+            self._mission(link, request, source, t_s)
+        elif isinstance(request, StreamRequest):
+            for name in request.names:
+                self.rates[link].set_rate(name, min(request.rate_hz, 50.0))
+
+    def _ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
+        codec = self.codecs[link]
+        self.out[link].append(codec.command_ack(command, result, source))
+        if result != "accepted":
+            self.refused_commands += 1
+            if text:
+                self.say(link, "warning", text)
+
+    def _command(self, link: str, cmd: Command, source, t_s: float) -> None:
+        p, state = cmd.params, self.fc.state
+        if cmd.command == CMD_ARM_DISARM:
+            if p[0] not in (0.0, 1.0):
+                return self._ack(link, cmd.command, "denied", source, f"Arm: param1 {p[0]:g} not 0/1")
+            out = state.arm(t_s) if p[0] == 1.0 else state.disarm(t_s)
+            return self._ack(link, cmd.command, out.result.value, source)
+        if cmd.command in (CMD_DO_SET_MODE, MSG_SET_MODE):
+            return self._set_mode(link, cmd, source, t_s)
+        if cmd.command == CMD_SET_MESSAGE_INTERVAL:
+            name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
+            if name is None or not math.isfinite(p[1]) or (p[1] != -1 and p[1] < 0):
+                return self._ack(link, cmd.command, "denied", source,
+                                 f"Interval: message {p[0]:g} not streamed")
+            hz = 0.0 if p[1] == -1 else (-1.0 if p[1] == 0 else 1e6 / p[1])   # [us] -> [Hz]
+            if hz > 50.0:
+                return self._ack(link, cmd.command, "denied", source, "Interval: faster than 50 Hz")
+            self.rates[link].set_rate(name, hz)
+            return self._ack(link, cmd.command, "accepted", source)
+        if cmd.command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES):
+            name = "AUTOPILOT_VERSION" if cmd.command == CMD_REQUEST_CAPABILITIES else \
+                (REQUESTABLE_IDS.get(int(p[0])) if math.isfinite(p[0]) else None)
+            if name is None:
+                return self._ack(link, cmd.command, "denied", source,
+                                 f"Request: message {p[0]:g} unknown")
+            self._ack(link, cmd.command, "accepted", source)
+            self.requested[link].append(name)
+            return None
+        return self._ack(link, cmd.command, "unsupported", source,
+                         f"Command {cmd.command} unsupported")
+
+    def _set_mode(self, link: str, cmd: Command, source, t_s: float) -> None:
+        base, custom = cmd.params[0], cmd.params[1]
+        name = None
+        if math.isfinite(base) and math.isfinite(custom) and int(base) & MODE_FLAG_CUSTOM \
+                and custom == int(custom):
+            name = self.codecs[link].mode_named(int(custom))
+        if name is None:
+            return self._ack(link, cmd.command, "denied", source,
+                             f"Mode {custom:g} unknown (base {base:g})")
+        out = self.fc.state.set_mode(Mode[name], t_s)
+        return self._ack(link, cmd.command, out.result.value, source)
+
+    def _param(self, link: str, req: ParamRequest, source, t_s: float) -> None:
+        table, codec = self.fc.params, self.codecs[link]
+        if req.kind == "list":
+            self.out[link] += [self._param_value(codec, n) for n in table.names()]
+            return
+        if req.kind == "read":
+            name = req.name if req.index < 0 else (
+                table.names()[req.index] if req.index < len(table) else None)
+            if name is None or name not in table.names():
+                return self.say(link, "warning", f"Param {req.name or req.index} unknown")
+            self.out[link].append(self._param_value(codec, name))
+            return
+        result = table.set(req.name, req.value, t_s, f"{link}:{source[0]}/{source[1]}")
+        if not result.ok:
+            self.say(link, "warning", result.text)
+            if req.name in table.names():   # the GCS learns the value did not change
+                self.out[link].append(self._param_value(codec, req.name))
+            return
+        self.fc.apply_params()
+        if req.name in TELEMETRY_PARAMS:
+            for rates in self.rates.values() if link == "gcs" else ():
+                rates.set_default(TELEMETRY_PARAMS[req.name], result.value)
+        if self.on_params is not None:
+            self.on_params()
+        for name in self.codecs:   # every link sees the new value (as ArduPilot does)
+            self.out[name].append(self._param_value(self.codecs[name], req.name))
+
+    def _param_value(self, codec: VehicleCodec, name: str) -> bytes:
+        table = self.fc.params
+        return codec.param_value(name, table.get(name), table.spec(name).kind, len(table),
+                                 table.index(name))
+
+    def _mission(self, link: str, req: MissionRequest, source, t_s: float) -> None:
+        codec, store = self.codecs[link], self.mission
+        if req.mission_type != MISSION_TYPE_MISSION:
+            if req.kind in ("list", "count"):
+                self.out[link].append(codec.mission_ack("unsupported", source, req.mission_type))
+            return
+        if req.kind == "list":
+            self.out[link].append(codec.mission_count(len(store.items), source))
+        elif req.kind == "item":
+            item = store.item(req.seq)
+            if item is None:
+                self.out[link].append(codec.mission_ack("invalid_sequence", source))
+            else:
+                self.out[link].append(codec.mission_item(req.seq, len(store.items), *item,
+                                                         target=source, legacy=req.legacy))
+        elif req.kind == "count":
+            self._mission_reply(link, store.begin_upload(req.count, link, t_s), source)
+        elif req.kind == "upload_item":
+            frame, command, x, y, z = req.item
+            if not (math.isfinite(z) and abs(x) <= 900_000_000 and abs(y) <= 1_800_000_000):
+                self.out[link].append(codec.mission_ack("error", source))
+                store.expire(math.inf)
+                return
+            reply = store.upload_item(req.seq, (int(x), int(y), float(z)), link, t_s)
+            if reply is not None:
+                self._mission_reply(link, reply, source)
+        elif req.kind == "clear":
+            store.clear()
+            self.out[link].append(codec.mission_ack("accepted", source))
+
+    def _mission_reply(self, link: str, reply, source) -> None:
+        codec = self.codecs[link]
+        if reply.kind == "request":
+            self.out[link].append(codec.mission_request_int(reply.seq, source))
+        else:
+            self.out[link].append(codec.mission_ack(reply.result, source))
+            if reply.result == "accepted":
+                self.say(link, "info", f"Mission: {len(self.mission.items)} items stored")

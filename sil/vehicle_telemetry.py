@@ -1,0 +1,61 @@
+"""The telemetry a ground station expects from a boat, made from the plant's sensors.
+
+Positions are the noisy sensor sample (a simulated fix); ground velocity is the true
+one (eq. 1 with the current: what GNSS measures to a few cm/s), so a GCS sees the
+drift the current causes; the water speed (VFR_HUD airspeed) is the measured surge.
+Sim time stamps every message. Home is where the vehicle was first armed.
+"""
+from __future__ import annotations
+
+import math
+
+from comms.mavlink_vehicle import VehicleCodec
+
+
+class TelemetryMaker:
+    def __init__(self, node, fc, scn, position_sigma_m: float):
+        self.node, self.fc = node, fc
+        m = scn.mavlink
+        self.origin = (m.origin_lat_deg, m.origin_lon_deg, m.origin_alt_m)
+        self.sigma = position_sigma_m
+        self.home: tuple[float, float] | None = None
+
+    def ground_velocity(self) -> tuple[float, float]:
+        """True velocity over ground, North and East [m/s] (eq. 1 plus the current)."""
+        _, _, psi, u, v, _ = self.node.truth
+        cn, ce = self.node.current
+        c, s = math.cos(psi), math.sin(psi)
+        return u * c - v * s + cn, u * s + v * c + ce
+
+    def packets(self, codec: VehicleCodec, names) -> list[bytes]:
+        out = []
+        m = self.node.measurement()
+        state = self.fc.state
+        if self.home is None and state.armed:
+            self.home = (m.x_m, m.y_m)
+        for name in names:
+            if name == "HEARTBEAT":
+                out.append(codec.vehicle_heartbeat(state.armed, state.mode.name, state.system_status))
+            elif name == "ATTITUDE":
+                out.append(codec.encode_attitude(m.t_us, m.heading_rad, m.yaw_rate_rps))
+            elif name == "AUTOPILOT_VERSION":
+                out.append(codec.autopilot_version())
+            elif name == "SYS_STATUS":
+                out.append(codec.sys_status(state.failsafe is None, 0, 0))
+            elif name == "HOME_POSITION":
+                hx, hy = self.home if self.home is not None else (0.0, 0.0)
+                out.append(codec.home_position(m.t_us, hx, hy, self.origin))
+            else:
+                vn, ve = self.ground_velocity()
+                if name == "GLOBAL_POSITION_INT":
+                    out.append(codec.encode_global_position(m.t_us, m.x_m, m.y_m, m.heading_rad,
+                                                            vn, ve, *self.origin))
+                elif name == "GPS_RAW_INT":
+                    out.append(codec.gps_raw(m.t_us, m.x_m, m.y_m, vn, ve, self.sigma, self.origin))
+                elif name == "LOCAL_POSITION_NED":
+                    out.append(codec.local_position(m.t_us, m.x_m, m.y_m, vn, ve))
+                elif name == "VFR_HUD":
+                    limit = self.node.params.tau_u_max
+                    out.append(codec.vfr_hud(m.surge_mps, vn, ve, m.heading_rad,
+                                             self.node.thrust / limit, self.origin[2]))
+        return out

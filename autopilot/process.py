@@ -149,7 +149,10 @@ class AutopilotProcess:
 
     def bring_up(self) -> None:
         """Mission upload, arming, GUIDED (autopilot/companion.py)."""
+        t0 = time.monotonic()
         companion.BringUp(self, self.port.codec, CONNECT_S).run(self.mission)
+        print(f"autopilot {self.vid}: mission uploaded ({len(self.mission)} items), armed, GUIDED "
+              f"in {time.monotonic() - t0:.2f} s", flush=True)
 
     def ready(self, k: int) -> None:
         """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from comms.mavlink_signing import Signer, Verifier, load_key
+from comms.mavlink_signing import KeyFileError, Signer, Verifier, load_key
 
 GENERATED = {"companion": "companion.key", "gcs": "gcs.key"}
 LINK_IDS = {"companion": 0, "gcs": 1}
@@ -33,7 +33,10 @@ def link_signing(loaded, run_dir) -> dict[str, dict]:
     for link in GENERATED:
         path = key_path(loaded, run_dir, link)
         if path is not None:
-            key = load_key(path)
+            try:
+                key = load_key(path)
+            except KeyFileError as exc:   # names the file, never the key
+                raise RuntimeError(f"mavlink.signing ({link} link): {exc}") from None
             out[link] = {"signer": Signer(key, LINK_IDS[link], time.time),
                          "verifier": Verifier(key, time.time)}
     return out

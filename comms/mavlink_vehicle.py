@@ -246,7 +246,7 @@ class VehicleCodec(MavlinkCodec):
                 throttle: float, alt_m: float) -> bytes:
         hdg = round(math.degrees(heading_rad % (2.0 * math.pi))) % 360   # [rad] -> [deg]
         return self.pack(self.mav.vfr_hud_encode(water_speed, math.hypot(vn, ve), hdg,
-                                                 max(-100, min(100, round(throttle * 100.0))),
+                                                 min(100, round(abs(throttle) * 100.0)),  # |thrust| [%]
                                                  alt_m, 0.0))
 
     def home_position(self, t_us: int, x_m: float, y_m: float,

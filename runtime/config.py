@@ -327,6 +327,10 @@ class Scenario(Section):
             raise ValueError(f"coordination.delay_protocol = {c.delay_protocol!r} needs "
                              "mode = 'event' and estimator = 'per_link' (Sec. 4.3: one "
                              "estimator per link)")
+        sg = self.mavlink.signing
+        if sg.enabled and not sg.generate and not sg.companion_key_file:
+            raise ValueError("mavlink.signing.enabled = true needs mavlink.signing.companion_key_file "
+                             "(a key file, never the key itself) or mavlink.signing.generate = true")
         hb = self.mavlink.heartbeat_hz * self.firmware.heartbeat_timeout_s
         if hb < 2.0:
             raise ValueError(f"firmware.heartbeat_timeout_s = {self.firmware.heartbeat_timeout_s} "

@@ -29,5 +29,5 @@ def autopilot_clock_address(scn: Scenario, vehicle_id: int) -> tuple[str, int]:
 def gcs_address(scn: Scenario) -> tuple[str, int] | None:
     if not scn.endpoints.gcs:
         return None
-    host, port = scn.endpoints.gcs.rsplit(":", 1)
+    host, port = scn.endpoints.gcs.removeprefix("udp:").rsplit(":", 1)
     return host, int(port)

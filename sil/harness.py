@@ -115,8 +115,21 @@ class Supervisor:
                 c.proc.wait()
 
 
-def run_children(scenario: Path, run_dir: Path, mode: str, ids, timeout_s: float) -> float:
+def make_throwaway_keys(run_dir: Path) -> None:
+    """MAVLink signing keys for one SIL run (``mavlink.signing.generate``), 0600 files
+    in ``<run_dir>/keys/``; the run directory is the only place they exist."""
+    from comms.link_signing import GENERATED
+    from comms.mavlink_signing import generate_key_file
+    (run_dir / "keys").mkdir(mode=0o700, exist_ok=True)
+    for name in GENERATED.values():
+        generate_key_file(run_dir / "keys" / name)
+
+
+def run_children(scenario: Path, run_dir: Path, mode: str, ids, timeout_s: float,
+                 throwaway_keys: bool = False) -> float:
     """Run every process of the scenario to completion; return the wall time [s]."""
+    if throwaway_keys:
+        make_throwaway_keys(run_dir)
     sup = Supervisor(plan(scenario, run_dir, mode, ids), run_dir, timeout_s)
     t0 = time.perf_counter()
     try:

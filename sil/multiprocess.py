@@ -46,7 +46,9 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     ids = sorted(v.id for v in scn.vehicles)
     dt_us = round(1e6 / scn.run.control_rate_hz)
     timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run.duration_s
-    run_children(scenario_file, run_dir, mode, ids, timeout)
+    signing = scn.mavlink.signing
+    run_children(scenario_file, run_dir, mode, ids, timeout,
+                 throwaway_keys=signing.enabled and signing.generate)
     rec, stats = merge_rows(run_dir, ids, dt_us)
     router = json.loads((run_dir / "raw" / "router.json").read_text())
     loops = [stats[f"{role}-{i}"]["loop"] or {} for role in ("plant", "autopilot") for i in ids]
@@ -63,6 +65,7 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
         plant_loops = [stats[f"plant-{i}"]["loop"] for i in ids]
         extra["pace"] = max(l["wall_s"] / l["sim_s"] for l in plant_loops)
         extra["delivery_lateness_p99_ms"] = router["delivery_lateness_p99_ms"]
+    extra.update(vehicle_records(stats, ids))
     counts = {k: router[k] for k in ("messages_submitted", "messages_delivered",
                                      "messages_dropped", "messages_in_flight")}
     if mode == "lockstep":
@@ -82,10 +85,28 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     extra["cpu_s"]["router"] = round(router["cpu"]["user_s"] + router["cpu"]["sys_s"], 3)
     shutil.rmtree(run_dir / "raw", ignore_errors=True)
     shutil.rmtree(run_dir / "ready", ignore_errors=True)
+    shutil.rmtree(run_dir / "keys", ignore_errors=True)   # throwaway signing keys: made by this run
     return SimResult(rec, max(walls), len(rec.rows) / len(ids) * dt_us * 1e-6,
                      sum(stats[f"plant-{i}"]["steps"] for i in ids),
                      sum(stats[f"plant-{i}"]["saturated_steps"] for i in ids),
                      counts, extra)
+
+
+def vehicle_records(stats: dict, ids) -> dict:
+    """What the vehicles' flight controllers recorded: failsafes (time, vehicle, cause),
+    parameter changes, refused commands and every MAVLink drop per link and reason."""
+    failsafes, changes, drops = [], [], {}
+    for i in ids:
+        st = stats[f"plant-{i}"]
+        failsafes += [{"t_s": e["t_s"], "vehicle": i, "cause": e["cause"], "text": e["text"]}
+                      for e in st["events"] if e["kind"] == "failsafe"]
+        changes += [dict(c, vehicle=i) for c in st["param_changes"]]
+        links = {name: link["drops"] for name, link in st["links"].items()}
+        links["setpoint_guard"] = st["setpoint_drops"]
+        links["companion_signing"] = stats[f"autopilot-{i}"]["link"].get("signing_drops", {})
+        drops[str(i)] = {k: v for k, v in links.items() if v}
+    return {"failsafe_events": failsafes, "param_changes": changes, "mavlink_drops": drops,
+            "refused_commands": sum(stats[f"plant-{i}"]["refused_commands"] for i in ids)}
 
 
 def _sum_counters(dicts) -> dict:

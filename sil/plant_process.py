@@ -13,7 +13,7 @@ again, and so does silence (a lost datagram is re-sent, not waited for). Real ti
 a fixed-rate loop at the plant rate applies the newest accepted setpoint; its clock
 starts at the autopilot's first setpoint. Companion telemetry (HEARTBEAT,
 GLOBAL_POSITION_INT, ATTITUDE) goes out in sim time; the ground station's streams are
-paced to the wall clock in lockstep (its tlog keeps sim time). Everything both links
+paced to the wall clock in every mode (its tlog keeps sim time). Everything both links
 carry is logged to ``mavlink/fc-<id>.tlog``. Ground truth stays in this process and
 goes to ``raw/plant-<id>.npy`` for the metrics only.
 """
@@ -137,19 +137,20 @@ class PlantProcess:
         u, r, motors = self.fc.references()
         return Setpoint(self.node.t_us, u, r), motors
 
-    def poll_gcs(self, wall_clock: bool) -> None:
-        """Ground-station link: requests, then the streams due (wall clock in lockstep)."""
+    def poll_gcs(self, throttled: bool) -> None:
+        """Ground-station link: requests, then the streams due. Stream rates run on the
+        wall clock in every mode (a GCS is a person watching), the content is sim state;
+        ``throttled`` (lockstep) looks at the link only every GCS_POLL_S."""
         link = self.links.get("gcs")
         if link is None:
             return
         now = time.monotonic()
-        if wall_clock and now - self.last_gcs_poll < GCS_POLL_S:
+        if throttled and now - self.last_gcs_poll < GCS_POLL_S:
             return
         self.last_gcs_poll = now
         for sp in self.serve(link, 0.0):
             link.drops["setpoint_from_non_companion"] += 1
-        clock = now if wall_clock else self.now_s()
-        for packet in self.telemetry.packets(link.codec, self.server.rates["gcs"].due(clock)
+        for packet in self.telemetry.packets(link.codec, self.server.rates["gcs"].due(now)
                                              + self.server.requested["gcs"]):
             link.send(packet)
         self.server.requested["gcs"].clear()
@@ -213,7 +214,7 @@ class PlantProcess:
         last_progress = time.monotonic()
         companion = self.links["companion"]
         while k <= self.n_ticks:
-            self.poll_gcs(wall_clock=True)
+            self.poll_gcs(throttled=True)
             signals = self.serve(companion, RESEND_S)
             if not signals:
                 if time.monotonic() - last_progress > STALL_S:
@@ -250,7 +251,7 @@ class PlantProcess:
         for step in range(self.n_ticks * spt):
             for sp in self.serve(companion, 0.0):
                 self.accept(sp)
-            self.poll_gcs(wall_clock=False)
+            self.poll_gcs(throttled=False)
             self.check_failsafes()
             if step % spt == 0:
                 self.record()
@@ -269,7 +270,7 @@ class PlantProcess:
         t0 = time.monotonic()
         companion = self.links["companion"]
         while time.monotonic() - t0 < STALL_S:
-            self.poll_gcs(wall_clock=True)
+            self.poll_gcs(throttled=True)
             setpoints = self.serve(companion, RESEND_S)
             if setpoints:
                 for sp in setpoints:

@@ -1,0 +1,140 @@
+"""Issue 8: a dead or hostile link makes a vehicle stop, never run away.
+
+- Field-like deployment in real time: the autopilot of vehicle 2 is killed; its
+  vehicle goes to HOLD within the setpoint timeout plus one control period, says so
+  (STATUSTEXT in its flight controller's tlog) and stops.
+- Lockstep: forged, stale, future, absurd, flooded and badly signed frames sprayed at
+  every vehicle change nothing (the time series equals in-process byte for byte) and
+  every one is counted.
+"""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from conftest import PAPER, ROOT
+from runtime.cli import main
+from runtime.ports import free_port_base
+
+SCENARIO = PAPER / "strategy2-event.toml"
+TLOG_EVENTS = r"""
+import json, os, sys
+os.environ["MAVLINK20"] = "1"; os.environ["MAVLINK_DIALECT"] = "common"
+from pymavlink import mavutil
+log = mavutil.mavlink_connection(sys.argv[1], dialect="common", robust_parsing=True)
+out = {"last_setpoint_s": None, "failsafe": [], "hold_heartbeats": 0}
+while True:
+    m = log.recv_match()
+    if m is None:
+        break
+    t = m._timestamp - float(sys.argv[2])
+    kind = m.get_type()
+    if kind == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcComponent() == 191:
+        out["last_setpoint_s"] = t
+    elif kind == "STATUSTEXT" and "Failsafe" in m.text:
+        out["failsafe"].append([t, m.text, m.severity])
+    elif kind == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == 16:
+        out["hold_heartbeats"] += 1      # ArduSub numbering (submarine): POSHOLD = our HOLD
+print(json.dumps(out))
+"""
+
+
+def test_killed_autopilot_leaves_its_vehicle_in_hold(tmp_path):
+    base = free_port_base([1, 2, 3])
+    common = ["--scenario", str(SCENARIO), "--mode", "realtime", "--run-dir", str(tmp_path),
+              "--set", f"endpoints.base_port={base}", "--set", "run.duration_s=20.0"]
+    roles = [["router"]] + [[r, "--vehicle", str(i)] for r in ("plant", "autopilot") for i in (1, 2, 3)]
+    procs = {" ".join(r): subprocess.Popen([sys.executable, "-m", "runtime.cli", *r, *common],
+                                           cwd=ROOT, stdout=subprocess.DEVNULL,
+                                           stderr=subprocess.PIPE, text=True) for r in roles}
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "mavlink" / "fc-2.tlog").exists() or \
+                (tmp_path / "mavlink" / "fc-2.tlog").stat().st_size < 20000:
+            assert time.monotonic() < deadline, "vehicle 2 never started"
+            time.sleep(0.1)
+        time.sleep(2.0)
+        procs["autopilot --vehicle 2"].kill()
+        procs["plant --vehicle 2"].communicate(timeout=60)
+        assert procs["plant --vehicle 2"].returncode == 0
+    finally:
+        for p in procs.values():
+            p.kill()
+            p.communicate(timeout=30)
+    epoch = 1_767_225_600
+    out = json.loads(subprocess.run(
+        [sys.executable, "-c", TLOG_EVENTS, str(tmp_path / "mavlink" / "fc-2.tlog"), str(epoch)],
+        capture_output=True, text=True, timeout=60, check=True).stdout)
+    assert len(out["failsafe"]) == 1, out
+    t_fs, text, severity = out["failsafe"][0]
+    assert "no setpoint" in text and severity == mav.MAV_SEVERITY_CRITICAL
+    # HOLD within the setpoint timeout (1 s) plus one control period (0.1 s) of the last setpoint
+    assert 1.0 < t_fs - out["last_setpoint_s"] <= 1.0 + 0.1 + 1e-6
+    assert out["hold_heartbeats"] >= 3
+    truth = np.load(tmp_path / "raw" / "plant-2.npy")          # tick, x, y, psi, u, v, r
+    after = truth[truth[:, 0] * 0.1 > t_fs + 10.0]   # the inner loop's time constant is ~3 s
+    assert len(after) and np.all(np.abs(after[:, 4]) < 0.1)  # stopped in the water
+    stats = json.loads((tmp_path / "raw" / "plant-2.json").read_text())
+    assert [e["cause"] for e in stats["events"] if e["kind"] == "failsafe"] == ["setpoint_timeout"]
+
+
+def _hostile_frames(vid: int) -> list[bytes]:
+    """What an attacker on the network sends vehicle ``vid``: a spoofed companion (right
+    ids, wrong address), stamps at 0xFFFFFFFF ms and sim time + 10 s, 1e30 values, a
+    ground-station setpoint, commands to disarm or switch to HOLD, junk."""
+    spoof = mav.MAVLink(None, vid, 191)
+    gcs = mav.MAVLink(None, 255, 190)
+    frames = []
+    for t_ms in (0xFFFFFFFF, 10_000, 1_000):
+        for vx, rate in ((-1.0, 0.5), (1e30, 0.0), (0.0, 1e30), (float("nan"), 0.0)):
+            frames.append(spoof.set_position_target_local_ned_encode(
+                t_ms, vid, 1, 8, 1511, 0, 0, 0, vx, 0, 0, 0, 0, 0, 0, rate).pack(spoof))
+    frames.append(gcs.set_position_target_local_ned_encode(
+        0, vid, 1, 8, 1511, 0, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0.0).pack(gcs))
+    frames.append(spoof.command_long_encode(vid, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0).pack(spoof))
+    frames.append(spoof.command_long_encode(vid, 1, 176, 0, 1, 16, 0, 0, 0, 0, 0).pack(spoof))
+    frames.append(bytes(range(40)))
+    return frames
+
+
+def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
+    base = free_port_base([1, 2, 3])
+    args = ["--duration", "30", "--seed", "2", "--quiet", "--no-plots"]
+    stop = threading.Event()
+    sent = [0]
+
+    def spray():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        frames = {vid: _hostile_frames(vid) for vid in (1, 2, 3)}
+        while not stop.is_set():
+            for vid, batch in frames.items():
+                for f in batch:
+                    sock.sendto(f, ("127.0.0.1", base + 10 * vid))
+                    sent[0] += 1
+            time.sleep(0.005)
+        sock.close()
+
+    thread = threading.Thread(target=spray, daemon=True)
+    thread.start()
+    try:
+        assert main(["run", str(SCENARIO), "--mode", "lockstep", "--out", str(tmp_path / "lock"),
+                     "--port-base", str(base), *args]) == 0
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert main(["run", str(SCENARIO), "--mode", "inprocess", "--out", str(tmp_path / "inproc"),
+                 *args]) == 0
+    assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \
+        (tmp_path / "inproc" / "timeseries.csv").read_bytes()
+    m = json.loads((tmp_path / "lock" / "metrics.json").read_text())
+    counted = sum(n for v in m["mavlink_drops"].values() for n in v.get("companion", {}).values())
+    assert counted > 1000              # a flood: some are lost before the sockets exist
+    assert all(v["companion"]["wrong_address"] > 0 for v in m["mavlink_drops"].values())
+    assert m["failsafe_events"] == []

@@ -60,8 +60,7 @@ DATA_STREAMS = {
     _mav.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
 }
 DATA_STREAMS[_mav.MAV_DATA_STREAM_ALL] = tuple(n for g in DATA_STREAMS.values() for n in g)
-# the messages a vehicle sends once on MAV_CMD_REQUEST_MESSAGE (besides the streams)
-REQUESTABLE = set(STREAM_NUMBERS) | {"AUTOPILOT_VERSION"}
+# the messages a vehicle sends once on MAV_CMD_REQUEST_MESSAGE (the streams and these)
 REQUESTABLE_IDS = {**STREAM_IDS, 148: "AUTOPILOT_VERSION"}
 
 # what the plant reads besides setpoints (a receiver's ``wanted`` set)

@@ -12,7 +12,6 @@ envelope, and the ground-station telemetry rates.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 from runtime.signals import Setpoint
 from sil.dynamics.inner_loop import InnerLoopGains
@@ -118,7 +117,3 @@ class FlightController:
 
     def limits(self) -> tuple[float, float]:
         return self.params.get("MOT_TAU_U_MAX"), self.params.get("MOT_TAU_R_MAX")
-
-
-def finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)

@@ -138,3 +138,47 @@ def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
     assert counted > 1000              # a flood: some are lost before the sockets exist
     assert all(v["companion"]["wrong_address"] > 0 for v in m["mavlink_drops"].values())
     assert m["failsafe_events"] == []
+
+
+def test_signed_links_drop_unsigned_and_forged_frames(tmp_path):
+    """mavlink.signing with throwaway keys: the run equals in-process; unsigned frames and
+    frames with a random signature and a far-future timestamp are dropped, counted, and
+    lock nobody out (the run completes)."""
+    base = free_port_base([1, 2, 3])
+    args = ["--duration", "20", "--seed", "3", "--quiet", "--no-plots"]
+    stop = threading.Event()
+
+    def spray():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rng = np.random.default_rng(7)
+        while not stop.is_set():
+            for vid in (1, 2, 3):
+                spoof = mav.MAVLink(None, vid, 191)
+                unsigned = spoof.set_position_target_local_ned_encode(
+                    0, vid, 1, 8, 1511, 0, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0.0).pack(spoof)
+                forged = bytearray(unsigned)
+                forged[2] |= 0x01                                    # "signed", link 0
+                forged += bytes([0]) + (2**47).to_bytes(6, "little") + rng.bytes(6)
+                for frame in (unsigned, bytes(forged)):
+                    sock.sendto(frame, ("127.0.0.1", base + 10 * vid))
+            time.sleep(0.005)
+        sock.close()
+
+    thread = threading.Thread(target=spray, daemon=True)
+    thread.start()
+    try:
+        assert main(["run", str(SCENARIO), "--mode", "lockstep", "--out", str(tmp_path / "lock"),
+                     "--port-base", str(base), "--set", "mavlink.signing.enabled=true",
+                     "--set", "mavlink.signing.generate=true", *args]) == 0
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert main(["run", str(SCENARIO), "--mode", "inprocess", "--out", str(tmp_path / "inproc"),
+                 *args]) == 0
+    assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \
+        (tmp_path / "inproc" / "timeseries.csv").read_bytes()
+    m = json.loads((tmp_path / "lock" / "metrics.json").read_text())
+    for drops in m["mavlink_drops"].values():
+        assert drops["companion"]["signing_unsigned"] > 0
+        assert drops["companion"]["signing_bad_signature"] > 0
+    assert not (tmp_path / "lock" / "keys").exists()     # throwaway keys go with the run

@@ -84,5 +84,20 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
     return SimResult(rec, wall, n_ticks * dt_us * 1e-6,
                      sum(p.steps for p in plants.values()),
                      sum(p.saturated_steps for p in plants.values()),
-                     bus.channel.counts(), {"inbox_drops": bus.drops(), "processes": 1},
+                     bus.channel.counts(), {"inbox_drops": bus.drops(), "processes": 1,
+                                            **vehicle_records(fcs)},
                      bus.channel)
+
+
+def vehicle_records(fcs: dict) -> dict:
+    """What the flight controllers recorded, as the multi-process modes report it
+    (sil/multiprocess.py): no MAVLink here, so no drops and no refused commands."""
+    return {
+        "failsafe_events": [{"t_s": e.t_s, "vehicle": i, "cause": e.cause, "text": e.text}
+                            for i, fc in fcs.items() for e in fc.state.events
+                            if e.kind == "failsafe"],
+        "param_changes": [dict(c._asdict(), vehicle=i) for i, fc in fcs.items()
+                          for c in fc.params.changes],
+        "mavlink_drops": {str(i): {} for i in fcs},
+        "refused_commands": 0,
+    }

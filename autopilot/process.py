@@ -58,6 +58,9 @@ class AutopilotProcess:
                                 wanted=frozenset({"ODOMETRY", "HEARTBEAT"}), keep=companion.KEEP,
                                 codec=VehicleCodec(vehicle_id, AUTOPILOT_COMPONENT,
                                                    scn.mavlink.vehicle_type), **signing)
+        # CPF values for a ground station go to the vehicle, which forwards them (only
+        # sent when the scenario has a GCS: they cost the lockstep path otherwise)
+        self.to_vehicle_gcs = bool(scn.endpoints.gcs)
         self.mission = companion.lane_waypoints(
             self.node.cfg.lane, self.node.cfg.lane.centre.length,
             (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg, scn.mavlink.origin_alt_m))
@@ -140,9 +143,10 @@ class AutopilotProcess:
         if k % self.hb_every == 0:
             self.port.send(self.heartbeat_packet())
         if k % self.tel_every == 0:
+            out = self.port.send if self.to_vehicle_gcs else self.port.report
             for name, idx in NAMED_VALUES:
-                self.port.report(codec.encode_named_float(meas.t_us, name, telemetry[idx]))
-            self.port.report(codec.encode_named_float(meas.t_us, "bcasts", self.node.broadcasts))
+                out(codec.encode_named_float(meas.t_us, name, telemetry[idx]))
+            out(codec.encode_named_float(meas.t_us, "bcasts", self.node.broadcasts))
 
     def heartbeat_packet(self) -> bytes:
         return self.port.codec.encode_heartbeat(self.mav_type, is_plant=False)

@@ -34,6 +34,7 @@ CMD_DO_SET_MODE = _mav.MAV_CMD_DO_SET_MODE                      # 176
 CMD_SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL    # 511
 CMD_REQUEST_MESSAGE = _mav.MAV_CMD_REQUEST_MESSAGE              # 512
 CMD_REQUEST_CAPABILITIES = _mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES  # 520
+CMD_GET_HOME_POSITION = _mav.MAV_CMD_GET_HOME_POSITION          # 410 (MAVProxy asks every 2 s)
 MSG_SET_MODE = _mav.MAVLINK_MSG_ID_SET_MODE  # COMMAND_ACK.command for a SET_MODE message (as ArduPilot)
 ARM_FORCE_MAGIC = 21196                      # param2 of an arm/disarm that skips checks
 MODE_FLAG_CUSTOM = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # DO_SET_MODE param1 / SET_MODE base_mode
@@ -68,7 +69,8 @@ VEHICLE_REQUESTS = frozenset({
     "SET_POSITION_TARGET_LOCAL_NED", "HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_MODE",
     "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_REQUEST_LIST",
     "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT", "MISSION_ITEM_INT",
-    "MISSION_CLEAR_ALL", "MISSION_ACK", "REQUEST_DATA_STREAM"})
+    "MISSION_CLEAR_ALL", "MISSION_ACK", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL",
+    "NAMED_VALUE_FLOAT"})
 MISSION_ITEM_WAYPOINT = _mav.MAV_CMD_NAV_WAYPOINT
 MISSION_FRAME = _mav.MAV_FRAME_GLOBAL_INT
 MISSION_RESULTS = {"accepted": _mav.MAV_MISSION_ACCEPTED, "denied": _mav.MAV_MISSION_DENIED,
@@ -108,6 +110,22 @@ class MissionRequest(NamedTuple):
     mission_type: int = 0
     item: tuple = ()            # upload_item: (frame, command, x_e7, y_e7, z)
     legacy: bool = False        # MISSION_REQUEST (float items) rather than MISSION_REQUEST_INT
+
+
+class FtpRequest(NamedTuple):
+    """MAVLink FTP (FILE_TRANSFER_PROTOCOL): not served; answered with a NAK so a GCS
+    falls back to the parameter and mission protocols at once."""
+
+    seq: int
+    opcode: int
+
+
+class NamedValue(NamedTuple):
+    """NAMED_VALUE_FLOAT from the companion, forwarded to a ground station."""
+
+    name: str
+    value: float
+    time_boot_ms: int
 
 
 class StreamRequest(NamedTuple):
@@ -154,6 +172,11 @@ def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamR
         return MissionRequest("clear", mission_type=msg.mission_type)
     if kind == "MISSION_ACK":
         return MissionRequest("ack", mission_type=msg.mission_type)
+    if kind == "FILE_TRANSFER_PROTOCOL":
+        payload = bytes(msg.payload)
+        return FtpRequest(payload[0] | payload[1] << 8, payload[3])
+    if kind == "NAMED_VALUE_FLOAT":
+        return NamedValue(_text(msg.name), msg.value, msg.time_boot_ms)
     if kind == "REQUEST_DATA_STREAM":
         names = DATA_STREAMS.get(msg.req_stream_id, ())
         return StreamRequest(names, float(msg.req_message_rate) if msg.start_stop else 0.0)
@@ -262,6 +285,18 @@ class VehicleCodec(MavlinkCodec):
     def command_long(self, target: tuple[int, int], command: int, *params: float) -> bytes:
         p = (tuple(float(x) for x in params) + (0.0,) * 7)[:7]
         return self.pack(self.mav.command_long_encode(*target, command, 0, *p))
+
+    def ftp_nak(self, request: FtpRequest, target: tuple[int, int]) -> bytes:
+        """FTP NAK (opcode 129) of ``request``, error FileNotFound (10)."""
+        payload = [0] * 251
+        seq = (request.seq + 1) % 65536
+        payload[0:8] = [seq & 0xFF, seq >> 8, 0, 129, 1, request.opcode, 0, 0]
+        payload[12] = 10
+        return self.pack(self.mav.file_transfer_protocol_encode(0, *target, payload))
+
+    def named_value(self, value: NamedValue) -> bytes:
+        return self.pack(self.mav.named_value_float_encode(
+            value.time_boot_ms, value.name.encode("ascii", "replace")[:10], value.value))
 
     def mission_count(self, count: int, target: tuple[int, int], mission_type: int = 0) -> bytes:
         return self.pack(self.mav.mission_count_encode(*target, count, mission_type))

@@ -379,6 +379,10 @@ class LoadedScenario:
         data = _drop_none(self.scenario.model_dump(mode="json"))
         for v in data["vehicles"]:
             v["model"] = str(self.model_paths[v["id"]])
+        signing = data["mavlink"]["signing"]
+        for key in ("companion_key_file", "gcs_key_file"):   # relative to the source file
+            if signing[key]:
+                signing[key] = str((self.source.parent / signing[key]).resolve())
         return data
 
 

@@ -45,6 +45,7 @@ from sil.vehicle_telemetry import TelemetryMaker
 RESEND_S = 0.05   # re-send the last measurement after this much silence (lockstep)
 STALL_S = 30.0    # give up after this long without progress
 GCS_POLL_S = 0.01  # lockstep: look at the ground-station link this often (wall clock)
+FORWARD_S = 0.5    # companion NAMED_VALUE_FLOATs forwarded to the GCS at most this often
 
 
 class PlantProcess:
@@ -88,6 +89,7 @@ class PlantProcess:
         self.last_packet = b""
         self.last_gcs_poll = 0.0
         self.last_resent_heartbeat = 0.0
+        self.last_forward = 0.0
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
         self.setpoint_drops: dict[str, int] = {}
 
@@ -154,6 +156,11 @@ class PlantProcess:
                                              + self.server.requested["gcs"]):
             link.send(packet)
         self.server.requested["gcs"].clear()
+        if now - self.last_forward >= FORWARD_S and self.server.named_values:
+            self.last_forward = now   # the companion's CPF values, newest of each name
+            for value in self.server.named_values.values():
+                link.send(link.codec.named_value(value))
+            self.server.named_values.clear()
 
     def publish(self, k: int) -> None:
         """Measurement k (and heartbeat / telemetry when due) to the autopilot."""

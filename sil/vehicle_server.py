@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import math
 
-from comms.mavlink_vehicle import (MODE_FLAG_CUSTOM, CMD_ARM_DISARM, CMD_DO_SET_MODE,
+from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
                                    CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
-                                   CMD_SET_MESSAGE_INTERVAL, MISSION_TYPE_MISSION, MSG_SET_MODE,
-                                   REQUESTABLE_IDS, STREAM_IDS, Command, MissionRequest,
-                                   ParamRequest, StreamRequest, VehicleCodec)
+                                   CMD_SET_MESSAGE_INTERVAL, MISSION_TYPE_MISSION,
+                                   MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
+                                   Command, FtpRequest, MissionRequest, NamedValue, ParamRequest,
+                                   StreamRequest, VehicleCodec)
 from sil.firmware.mission import MissionStore
 from sil.firmware.state import Mode
 from sil.firmware.streams import StreamRates
@@ -35,6 +36,7 @@ class VehicleServer:
         self.out: dict[str, list[bytes]] = {name: [] for name in codecs}
         self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
         self._announced = 0
+        self.named_values: dict = {}   # the companion's newest NAMED_VALUE_FLOAT per name
         self.refused_commands = 0
 
     # ---- what goes out ------------------------------------------------------------
@@ -65,6 +67,11 @@ class VehicleServer:
             self._param(link, request, source, t_s)
         elif isinstance(request, MissionRequest):
             self._mission(link, request, source, t_s)
+        elif isinstance(request, FtpRequest):
+            self.out[link].append(self.codecs[link].ftp_nak(request, source))
+        elif isinstance(request, NamedValue):
+            if link == "companion" and math.isfinite(request.value):
+                self.named_values[request.name] = request    # the newest, for a GCS
         elif isinstance(request, StreamRequest):
             for name in request.names:
                 self.rates[link].set_rate(name, min(request.rate_hz, 50.0))
@@ -96,8 +103,10 @@ class VehicleServer:
                 return self._ack(link, cmd.command, "denied", source, "Interval: faster than 50 Hz")
             self.rates[link].set_rate(name, hz)
             return self._ack(link, cmd.command, "accepted", source)
-        if cmd.command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES):
-            name = "AUTOPILOT_VERSION" if cmd.command == CMD_REQUEST_CAPABILITIES else \
+        if cmd.command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES, CMD_GET_HOME_POSITION):
+            one_shot = {CMD_REQUEST_CAPABILITIES: "AUTOPILOT_VERSION",
+                        CMD_GET_HOME_POSITION: "HOME_POSITION"}
+            name = one_shot.get(cmd.command) or \
                 (REQUESTABLE_IDS.get(int(p[0])) if math.isfinite(p[0]) else None)
             if name is None:
                 return self._ack(link, cmd.command, "denied", source,

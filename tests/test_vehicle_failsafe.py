@@ -10,11 +10,13 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -182,3 +184,53 @@ def test_signed_links_drop_unsigned_and_forged_frames(tmp_path):
         assert drops["companion"]["signing_unsigned"] > 0
         assert drops["companion"]["signing_bad_signature"] > 0
     assert not (tmp_path / "lock" / "keys").exists()     # throwaway keys go with the run
+
+
+def _signed_setpoints(tlog: Path) -> list[bytes]:
+    """Signed SET_POSITION_TARGET_LOCAL_NED frames of the companion in a (growing) tlog."""
+    data, pos, out = tlog.read_bytes() if tlog.exists() else b"", 0, []
+    while pos + 8 + 12 <= len(data) and data[pos + 8] == 0xFD:
+        start = pos + 8
+        n = 12 + data[start + 1] + (13 if data[start + 2] & 1 else 0)
+        frame = data[start:start + n]
+        if len(frame) < n:
+            break
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        if msg_id == 84 and frame[6] == 191 and frame[2] & 1:
+            out.append(frame)
+        pos = start + n
+    return out
+
+
+def test_replayed_signed_setpoints_change_nothing(tmp_path):
+    """Genuine signed setpoints, captured from the vehicle's own tlog while the run goes
+    on and sent again: dropped as replays, counted, and the run equals in-process."""
+    base = free_port_base([1, 2, 3])
+    args = ["--duration", "30", "--seed", "1", "--quiet", "--no-plots"]
+    out = tmp_path / "lock"
+    tlog = out.with_name(f"{out.name}.partial-{os.getpid()}") / "mavlink" / "fc-2.tlog"
+    stop, replayed = threading.Event(), [0]
+
+    def replay():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        while not stop.is_set():
+            for frame in _signed_setpoints(tlog)[-20:]:
+                sock.sendto(frame, ("127.0.0.1", base + 20))
+                replayed[0] += 1
+            time.sleep(0.01)
+        sock.close()
+
+    thread = threading.Thread(target=replay, daemon=True)
+    thread.start()
+    try:
+        assert main(["run", str(SCENARIO), "--mode", "lockstep", "--out", str(out),
+                     "--port-base", str(base), "--set", "mavlink.signing.enabled=true",
+                     "--set", "mavlink.signing.generate=true", *args]) == 0
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert main(["run", str(SCENARIO), "--mode", "inprocess", "--out", str(tmp_path / "inproc"),
+                 *args]) == 0
+    assert (out / "timeseries.csv").read_bytes() == (tmp_path / "inproc" / "timeseries.csv").read_bytes()
+    drops = json.loads((out / "metrics.json").read_text())["mavlink_drops"]["2"]["companion"]
+    assert replayed[0] > 100 and drops["signing_replay"] > 100

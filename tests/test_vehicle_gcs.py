@@ -156,6 +156,14 @@ def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run)
     for kind in ("SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
                  "ATTITUDE", "HOME_POSITION"):
         gcs.recv(_is(kind, 3), timeout_s=10)
+    # the companion's CPF values, forwarded by the vehicle; MAVLink FTP answered with a NAK
+    gamma = gcs.recv(lambda m: _is("NAMED_VALUE_FLOAT", 3)(m) and m.name == "gamma", timeout_s=10)
+    assert 0.0 < gamma.value < 200.0
+    gcs.send(3, gcs.mav.file_transfer_protocol_encode(0, 3, 1, [7, 0, 0, 4, 0, 0, 0, 0] + [0] * 243))
+    nak = gcs.recv(_is("FILE_TRANSFER_PROTOCOL", 3))
+    assert nak.payload[3] == 129 and nak.payload[0] == 8 and nak.payload[5] == 4
+    gcs.send(3, gcs.mav.command_long_encode(3, 1, mav.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert gcs.ack(3, mav.MAV_CMD_GET_HOME_POSITION).result == mav.MAV_RESULT_ACCEPTED
     # a setpoint from the ground station is never obeyed (companion only)
     gcs.send(3, gcs.mav.set_position_target_local_ned_encode(
         0, 3, 1, mav.MAV_FRAME_BODY_NED, 1511, 0, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0.0))
@@ -169,3 +177,48 @@ def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run)
     assert metrics["failsafe_events"] == []
     assert metrics["refused_commands"] >= 2
     print(f"HOLD: water speed < 0.1 m/s after {stop_s:.1f} s")
+
+
+def test_signed_gcs_link_answers_only_signed_requests(tmp_path):
+    """mavlink.signing with key files: the vehicle signs what it sends the GCS, answers
+    a signed request and drops (and counts) an unsigned one."""
+    from comms.mavlink_signing import generate_key_file, load_key, timestamp_now
+    for name in ("companion.key", "gcs.key"):
+        generate_key_file(tmp_path / name)
+    key = load_key(tmp_path / "gcs.key")
+    gcs = Gcs()
+    for m in (gcs.mav, gcs.rx):      # as mavutil.setup_signing sets a link up
+        m.signing.secret_key, m.signing.link_id = key, 0
+        m.signing.timestamp = timestamp_now(time.time())
+    gcs.mav.signing.sign_outgoing = True
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "runtime.cli", "run", str(PAPER / "strategy2-event.toml"),
+         "--mode", "realtime", "--duration", "12", "--out", str(out), "--quiet", "--no-plots",
+         "--port-base", str(free_port_base([1, 2, 3])),
+         "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.port}", "--set", "mavlink.signing.enabled=true",
+         "--set", f"mavlink.signing.companion_key_file={tmp_path / 'companion.key'}",
+         "--set", f"mavlink.signing.gcs_key_file={tmp_path / 'gcs.key'}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        hb = gcs.recv(lambda m: _is("HEARTBEAT", 1)(m) and m.base_mode & ARMED, timeout_s=60)
+        assert hb.get_signed() and gcs.rx.signing.badsig_count == 0
+        unsigned = mav.MAVLink(None, 255, 190)
+        request = (1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                   0, 0, 0, 0, 0, 0)
+        gcs.sock.sendto(unsigned.command_long_encode(*request).pack(unsigned), gcs.address[1])
+        with pytest.raises(AssertionError):
+            gcs.ack(1, mav.MAV_CMD_REQUEST_MESSAGE, timeout_s=2.0)
+        gcs.send(1, gcs.mav.command_long_encode(*request))
+        assert gcs.ack(1, mav.MAV_CMD_REQUEST_MESSAGE).result == mav.MAV_RESULT_ACCEPTED
+        gcs.recv(_is("AUTOPILOT_VERSION", 1))
+        _, err = proc.communicate(timeout=90)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=30)
+        gcs.sock.close()
+    drops = json.loads((out / "metrics.json").read_text())["mavlink_drops"]["1"]
+    assert drops["gcs"]["signing_unsigned"] >= 1
+    assert "signing_bad_signature" not in drops.get("companion", {})

@@ -10,8 +10,8 @@ from __future__ import annotations
 import time
 
 from comms.mavlink_codec import PLANT_COMPONENT
-from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, MODE_FLAG_CUSTOM,
-                                   RESULTS, global_from_local)
+from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_SET_MESSAGE_INTERVAL,
+                                   MODE_FLAG_CUSTOM, RESULTS, global_from_local)
 from runtime.node_io import Stalled
 
 RETRY_S = 0.5
@@ -49,18 +49,25 @@ class BringUp:
             self._last_hb = self.now()
         self.proc.drain_mavlink(timeout_s)
         out, port.receiver.inbox = port.receiver.inbox, []
+        stock = getattr(self.proc, "stock", None)
         for msg in out:
+            if stock is not None:
+                stock.on_message(msg, self.now())
             if msg.get_type() == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
                 self.reasons.append(text.rstrip("\x00"))
         return out
 
-    def _until(self, what: str, send, done) -> None:
-        """Send, then wait for ``done(msg)``; re-send every RETRY_S until the deadline."""
+    def _until(self, what: str, send, done, backoff: bool = False) -> None:
+        """Send, then wait for ``done(msg)``; re-send every RETRY_S until the deadline
+        (``backoff``: the wait grows 1.5x a try, to 5 s, for a vehicle not ready yet)."""
         deadline = self.now() + self.timeout_s
+        retry = RETRY_S
         while self.now() < deadline:
             send()
-            end = self.now() + RETRY_S
+            end = self.now() + retry
+            if backoff:
+                retry = min(5.0, retry * 1.5)
             while self.now() < end:
                 for msg in self._poll(min(0.05, max(0.0, end - self.now()))):
                     verdict = done(msg)
@@ -72,7 +79,8 @@ class BringUp:
                     if isinstance(verdict, str):
                         raise Stalled(f"autopilot {self.proc.vid}: {what} refused ({verdict})"
                                       + (f": {self.reasons[-1]}" if self.reasons else ""))
-        raise Stalled(f"autopilot {self.proc.vid}: no answer to {what} in {self.timeout_s:.0f} s")
+        last = f" (last reason: {self.reasons[-1]})" if self.reasons else ""
+        raise Stalled(f"autopilot {self.proc.vid}: no {what} in {self.timeout_s:.0f} s{last}")
 
     def wait_heartbeat(self) -> None:
         port = self.proc.port
@@ -85,18 +93,63 @@ class BringUp:
         raise Stalled(f"autopilot {self.proc.vid}: no HEARTBEAT from vehicle "
                       f"{self.proc.vid} in {self.timeout_s:.0f} s")
 
-    def command(self, what: str, command: int, *params: float) -> None:
+    def command(self, what: str, command: int, *params: float, persist: bool = False) -> None:
+        """One command until ACCEPTED. TEMPORARILY_REJECTED is retried; with ``persist``
+        (a stock vehicle refusing while it boots) FAILED and DENIED are too, with
+        back-off, each refusal and its STATUSTEXT reason logged."""
+        names = {v: k for k, v in RESULTS.items()}
+        self.reasons.clear()   # only this command's reasons
+
         def done(msg):
             if msg.get_type() != "COMMAND_ACK" or msg.command != command:
                 return None
             if msg.result == RESULTS["accepted"]:
                 return True
-            if msg.result == RESULTS["temporarily_rejected"]:
-                return None   # try again (the vehicle is not ready yet)
-            names = {v: k for k, v in RESULTS.items()}
+            if msg.result == RESULTS["temporarily_rejected"] or persist:
+                reason = self.reasons[-1] if self.reasons else names.get(msg.result, msg.result)
+                print(f"autopilot {self.proc.vid}: {what} refused ({reason}); retrying", flush=True)
+                return None
             return names.get(msg.result, str(msg.result))
-        self._until(what, lambda: self.proc.port.send(self.codec.command_long(
-            self.target, command, *params)), done)
+        self._until(f"acceptance of {what}", lambda: self.proc.port.send(self.codec.command_long(
+            self.target, command, *params)), done, backoff=persist)
+
+    def read_param(self, name: str) -> float:
+        codec, port = self.codec, self.proc.port
+        found = []
+
+        def done(msg):
+            if msg.get_type() == "PARAM_VALUE" and msg.param_id.rstrip("\x00") == name:
+                found.append(msg.param_value)
+                return True
+            return None
+        self._until(f"parameter {name}", lambda: port.send(codec.pack(codec.mav.param_request_read_encode(
+            *self.target, name.encode("ascii"), -1))), done)
+        return found[0]
+
+    def wait_for(self, what: str, ready) -> None:
+        deadline = self.now() + self.timeout_s
+        while self.now() < deadline:
+            self._poll(0.05)
+            if ready():
+                return
+        raise Stalled(f"autopilot {self.proc.vid}: no {what} in {self.timeout_s:.0f} s")
+
+    def run_stock(self, streams, rate_hz: float) -> float:
+        """ArduPilot Rover (autopilot/ardupilot.py): streams, EKF origin, arm, GUIDED,
+        each retried until the vehicle is ready. Returns the vehicle's WP_SPEED [m/s]."""
+        self.wait_heartbeat()
+        wp_speed = self.read_param("WP_SPEED")
+        for msg_id in streams:
+            self.command(f"SET_MESSAGE_INTERVAL {msg_id}", CMD_SET_MESSAGE_INTERVAL,
+                         float(msg_id), 1e6 / rate_hz)          # [Hz] -> interval [us]
+        self.wait_for("GPS_GLOBAL_ORIGIN", lambda: self.proc.stock.ekf_origin_xy is not None)
+        self.command("arming", CMD_ARM_DISARM, 1.0, persist=True)
+        guided = self.codec.mode_number("GUIDED")
+        self.command("GUIDED", CMD_DO_SET_MODE, float(MODE_FLAG_CUSTOM), float(guided), persist=True)
+        port = self.proc.port
+        self.wait_for("HEARTBEAT in GUIDED", lambda: port.receiver.last_heartbeat is not None
+                      and port.receiver.last_heartbeat.custom_mode == guided)
+        return wp_speed
 
     def upload(self, items) -> None:
         """MISSION_COUNT, then every item the vehicle asks for, until its MISSION_ACK."""

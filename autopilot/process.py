@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 
-from autopilot import companion
+from autopilot import ardupilot, companion
 from autopilot.build import autopilot_node
 from comms import lockstep_clock
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
@@ -52,10 +52,18 @@ class AutopilotProcess:
             tlog.parent.mkdir(parents=True, exist_ok=True)
         # the vehicle, not this companion, talks to a ground station (sil/plant_links.py)
         signing = link_signing(loaded, run_dir).get("companion", {})
+        self.profile = next(v for v in scn.vehicles if v.id == vehicle_id).profile
+        self.stock = ardupilot.StockState(
+            (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg), scn.ardupilot.state_max_age_s,
+            scn.ardupilot.water_speed) if self.profile == "ardupilot" else None
+        self.stock_cfg = scn.ardupilot
+        self.needed_speed = scn.path.speed_mps * (1.0 + max(abs(v.lane_offset_m) for v in scn.vehicles)
+                                                  / scn.path.turn_radius_m)  # outer lane on turns
         self.port = MavlinkPort(vehicle_id, AUTOPILOT_COMPONENT,
                                 autopilot_address(scn, vehicle_id), plant_address(scn, vehicle_id),
                                 tlog, scn.mavlink.tlog_epoch_s * 1_000_000,
-                                wanted=frozenset({"ODOMETRY", "HEARTBEAT"}), keep=companion.KEEP,
+                                wanted=frozenset({"ODOMETRY", "HEARTBEAT"}),
+                                keep=companion.KEEP | (ardupilot.KEEP if self.stock else frozenset()),
                                 codec=VehicleCodec(vehicle_id, AUTOPILOT_COMPONENT,
                                                    scn.mavlink.vehicle_type), **signing)
         # CPF values for a ground station go to the vehicle, which forwards them (only
@@ -128,15 +136,18 @@ class AutopilotProcess:
                 self.measurements[s.t_us // self.dt_us] = s
         return bool(signals)
 
-    def tick(self, k: int, meas: Measurement, inbox: list[GammaMessage]) -> None:
+    def tick(self, k: int, meas: Measurement, inbox: list[GammaMessage], command: bool = True) -> None:
+        """One control tick; ``command`` False (a stock vehicle handed over to a person):
+        the node steps, its messages go out, no setpoint does."""
         self.port.now_us = meas.t_us
         sp, outbox, telemetry = self.node.step(meas, inbox)
         codec = self.port.codec
         for msg in outbox:
             self.bus.send(encode(msg))
         self.ready(k + 1)  # the router's barrier is the longer path: release it first
-        self.last_setpoint = codec.encode_setpoint(sp, self.vid)
-        self.port.send(self.last_setpoint)
+        if command:
+            self.last_setpoint = codec.encode_setpoint(sp, self.vid)
+            self.port.send(self.last_setpoint)
         self.rows.append((k, *telemetry))
         self.estimates += [(k, nb, own, other)
                            for nb, own, other in self.node.estimates]
@@ -152,8 +163,20 @@ class AutopilotProcess:
         return self.port.codec.encode_heartbeat(self.mav_type, is_plant=False)
 
     def bring_up(self) -> None:
-        """Mission upload, arming, GUIDED (autopilot/companion.py)."""
+        """Mission upload, arming, GUIDED (autopilot/companion.py); a stock ArduPilot boat:
+        its state streams, EKF origin, arming and GUIDED, retried while it boots."""
         t0 = time.monotonic()
+        if self.stock is not None:
+            cfg = self.stock_cfg
+            streams = ardupilot.STATE_STREAMS + ((ardupilot.VFR_HUD,) if cfg.water_speed == "measured" else ())
+            wp_speed = companion.BringUp(self, self.port.codec, cfg.bring_up_timeout_s).run_stock(
+                streams, cfg.stream_rate_hz)
+            if wp_speed < self.needed_speed:
+                print(f"autopilot {self.vid}: warning: WP_SPEED = {wp_speed:g} m/s caps the speed; "
+                      f"the outer lane needs {self.needed_speed:.2f} m/s on turns", flush=True)
+            print(f"autopilot {self.vid}: ArduPilot boat armed, GUIDED in "
+                  f"{time.monotonic() - t0:.1f} s", flush=True)
+            return
         companion.BringUp(self, self.port.codec, CONNECT_S).run(self.mission)
         print(f"autopilot {self.vid}: mission uploaded ({len(self.mission)} items), armed, GUIDED "
               f"in {time.monotonic() - t0:.2f} s", flush=True)
@@ -286,7 +309,10 @@ def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
             raise Stalled(f"autopilot {vehicle_id}: router not reachable in {CONNECT_S:.0f} s")
         mark_ready(run_dir, f"autopilot-{vehicle_id}")
         proc.bring_up()
-        loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
+        if proc.stock is not None:
+            loop_stats = ardupilot.run_stock(proc)
+        else:
+            loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish(loop_stats)
     finally:
         proc.close()

@@ -24,8 +24,8 @@ from comms.mavlink_codec import _global_from_local as global_from_local
 
 # custom_mode numbers per vehicle type: {mode name: number}; names as the GCS shows them
 CUSTOM_MODES = {
-    "surface_boat": {"HOLD": 4, "GUIDED": 15},     # ArduPilot Rover
-    "submarine": {"POSHOLD": 16, "GUIDED": 4},     # ArduSub
+    "surface_boat": {"MANUAL": 0, "HOLD": 4, "GUIDED": 15},     # ArduPilot Rover
+    "submarine": {"MANUAL": 19, "POSHOLD": 16, "GUIDED": 4},    # ArduSub
 }
 HOLD_NAME = {"surface_boat": "HOLD", "submarine": "POSHOLD"}
 
@@ -51,8 +51,8 @@ PARAM_TYPES = {"REAL32": _mav.MAV_PARAM_TYPE_REAL32, "INT32": _mav.MAV_PARAM_TYP
 # Streams a GCS can set by SET_MESSAGE_INTERVAL (message id -> name) and by the older
 # REQUEST_DATA_STREAM (stream id -> names, grouped as ArduPilot groups them).
 STREAM_IDS = {0: "HEARTBEAT", 1: "SYS_STATUS", 24: "GPS_RAW_INT", 30: "ATTITUDE",
-              32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT", 74: "VFR_HUD",
-              242: "HOME_POSITION"}
+              32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT", 49: "GPS_GLOBAL_ORIGIN",
+              74: "VFR_HUD", 242: "HOME_POSITION"}
 STREAM_NUMBERS = {name: mid for mid, name in STREAM_IDS.items()}
 DATA_STREAMS = {
     _mav.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
@@ -195,8 +195,11 @@ class VehicleCodec(MavlinkCodec):
     Rare messages are packed by pymavlink in this component's sequence; their field
     conversions (SI -> MAVLink units) are commented where they happen."""
 
-    def __init__(self, system_id: int, component_id: int, vehicle_type: str):
+    def __init__(self, system_id: int, component_id: int, vehicle_type: str,
+                 ardupilot: bool = False):
         super().__init__(system_id, component_id)
+        # HEARTBEAT.autopilot: ours is generic; the ArduPilot face says ArduPilot
+        self.autopilot = _mav.MAV_AUTOPILOT_ARDUPILOTMEGA if ardupilot else _mav.MAV_AUTOPILOT_GENERIC
         if vehicle_type not in CUSTOM_MODES:
             raise ValueError(f"vehicle type {vehicle_type!r} not one of {sorted(CUSTOM_MODES)}")
         self.vehicle_type = vehicle_type
@@ -219,7 +222,7 @@ class VehicleCodec(MavlinkCodec):
         """Abstract mode ("HOLD" / "GUIDED") of a custom_mode number, None if unknown."""
         for name, number in self.modes.items():
             if number == custom_mode:
-                return "GUIDED" if name == "GUIDED" else "HOLD"
+                return "HOLD" if name == "POSHOLD" else name
         return None
 
     def vehicle_heartbeat(self, armed: bool, mode_name: str, status: str) -> bytes:
@@ -228,7 +231,7 @@ class VehicleCodec(MavlinkCodec):
             base |= _mav.MAV_MODE_FLAG_SAFETY_ARMED
         if mode_name == "GUIDED":
             base |= _mav.MAV_MODE_FLAG_GUIDED_ENABLED
-        return self.pack(self.mav.heartbeat_encode(self.mav_type, _mav.MAV_AUTOPILOT_GENERIC, base,
+        return self.pack(self.mav.heartbeat_encode(self.mav_type, self.autopilot, base,
                                                    self.mode_number(mode_name), SYSTEM_STATUS[status]))
 
     def command_ack(self, command: int, result: str, target: tuple[int, int]) -> bytes:
@@ -259,6 +262,10 @@ class VehicleCodec(MavlinkCodec):
             round(origin[2] * 1000.0), 100, _UINT16_UNKNOWN,       # alt [m] -> [mm]; HDOP 1.0
             min(round(speed * 100.0), 65534), cog, 12,              # [m/s] -> [cm/s]
             0, min(round(sigma_m * 1000.0), 2**32 - 1)))            # h_acc [m] -> [mm]
+
+    def gps_global_origin(self, t_us: int, lat_deg: float, lon_deg: float, alt_m: float) -> bytes:
+        return self.pack(self.mav.gps_global_origin_encode(
+            round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000.0), int(t_us)))
 
     def local_position(self, t_us: int, x_m: float, y_m: float, vn: float, ve: float) -> bytes:
         return self.pack(self.mav.local_position_ned_encode(_ms_from_us(t_us), x_m, y_m, 0.0,

@@ -75,6 +75,10 @@ class VehicleCfg(Section):
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0
     initial: InitialCfg
+    # what the autopilot drives (autopilot/profiles.py): "sil" = our plant (ODOMETRY in sim
+    # time, lockstep-capable); "ardupilot" = a stock ArduPilot Rover boat (real time only;
+    # in SIL the plant presents that face)
+    profile: Literal["sil", "ardupilot"] = "sil"
 
 
 class TopologyCfg(Section):
@@ -182,6 +186,24 @@ class FirmwareCfg(Section):
     setpoint_max_yaw_rate_rps: Annotated[float, Field(ge=0.01, le=10)] = 2.0
     setpoint_max_ahead_s: Annotated[float, Field(ge=0, le=10)] = 0.5
     setpoint_max_age_s: Annotated[float, Field(ge=0.05, le=60)] = 1.0
+
+
+class ArdupilotCfg(Section):
+    """Driving ArduPilot Rover boats (profile "ardupilot"). The autopilot side: how old the
+    vehicle's state may be before it stops commanding, the rate it asks its streams at,
+    where the surge through the water comes from, how long the start may take. The
+    SIL plant's ArduPilot face: when it lets itself be armed and put in GUIDED (seconds
+    after boot), and its WP_SPEED."""
+
+    state_max_age_s: Annotated[float, Field(gt=0, le=10)] = 0.5
+    stream_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
+    # "estimate": heading-projection of (ground velocity - current estimate);
+    # "measured": VFR_HUD.airspeed (a boat with a water-speed sensor)
+    water_speed: Literal["estimate", "measured"] = "estimate"
+    bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
+    face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
+    face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0
+    face_wp_speed_mps: Annotated[float, Field(gt=0, le=20)] = 2.0
 
 
 class FixedDelayCfg(Section):
@@ -300,6 +322,7 @@ class Scenario(Section):
     endpoints: EndpointsCfg = EndpointsCfg()
     mavlink: MavlinkCfg = MavlinkCfg()
     firmware: FirmwareCfg = FirmwareCfg()
+    ardupilot: ArdupilotCfg = ArdupilotCfg()
     channel: ChannelCfg = ChannelCfg()
 
     @model_validator(mode="after")
@@ -327,6 +350,10 @@ class Scenario(Section):
             raise ValueError(f"coordination.delay_protocol = {c.delay_protocol!r} needs "
                              "mode = 'event' and estimator = 'per_link' (Sec. 4.3: one "
                              "estimator per link)")
+        if any(v.profile == "ardupilot" for v in self.vehicles) and \
+                self.mavlink.vehicle_type != "surface_boat":
+            raise ValueError("vehicles with profile = 'ardupilot' are ArduPilot Rover boats: "
+                             "set mavlink.vehicle_type = 'surface_boat'")
         sg = self.mavlink.signing
         if sg.enabled and not sg.generate and not sg.companion_key_file:
             raise ValueError("mavlink.signing.enabled = true needs mavlink.signing.companion_key_file "
@@ -345,6 +372,14 @@ class Scenario(Section):
             raise ValueError(f"coordination.periodic_rate_hz ({self.coordination.periodic_rate_hz})"
                              f" must divide run.control_rate_hz ({self.run.control_rate_hz})")
         return self
+
+    def check_mode(self, mode: str) -> None:
+        """ConfigError if a vehicle's profile cannot run in ``mode``."""
+        stock = [v.id for v in self.vehicles if v.profile == "ardupilot"]
+        if stock and mode != "realtime":
+            raise ConfigError(f"vehicles {stock} have profile = 'ardupilot' (a stock flight "
+                              f"controller on its own clock): --mode {mode} is not possible, "
+                              "use --mode realtime")
 
     def neighbours_of(self) -> dict[int, tuple[int, ...]]:
         nb: dict[int, set[int]] = {v.id: set() for v in self.vehicles}

@@ -21,6 +21,7 @@ def node_command(args) -> int:
     loaded = load_scenario(args.scenario, args.overrides)
     run_dir = args.run_dir or Path("runs") / f"{loaded.scenario.run.name}-field"
     run_dir.mkdir(parents=True, exist_ok=True)
+    loaded.scenario.check_mode(args.mode)
     ids = {v.id for v in loaded.scenario.vehicles}
     if args.command != "router" and args.vehicle not in ids:
         print(f"cpf {args.command}: error: --vehicle {args.vehicle} is not in the scenario "

@@ -51,6 +51,7 @@ def run_command(args) -> int:
     from sil.outputs import analyse, default_out_dir, staged_dir, write_run
 
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
+    loaded.scenario.check_mode(args.mode)
     out = args.out if args.out is not None else default_out_dir(loaded)
     show = not args.quiet and sys.stderr.isatty()
     if show and args.mode != "inprocess":

@@ -50,5 +50,7 @@ def flight_controller(loaded: LoadedScenario, vehicle_id: int) -> FlightControll
     p = loaded.models[vehicle_id]
     il = scn.inner_loop
     gains = InnerLoopGains(il.k_u_N_s_per_m, il.k_r_N_m_s, il.derivative_filter_s)
-    return FlightController(ParamTable(param_specs(vehicle_id, gains, p.tau_u_max, p.tau_r_max,
-                                                   scn.firmware, GCS_TELEMETRY_HZ)))
+    stock = next(v for v in scn.vehicles if v.id == vehicle_id).profile == "ardupilot"
+    return FlightController(ParamTable(param_specs(
+        vehicle_id, gains, p.tau_u_max, p.tau_r_max, scn.firmware, GCS_TELEMETRY_HZ,
+        scn.ardupilot.face_wp_speed_mps if stock else None)))

@@ -27,13 +27,14 @@ TELEMETRY_PARAMS = {"TEL_HB_HZ": "HEARTBEAT", "TEL_SYS_HZ": "SYS_STATUS", "TEL_G
 
 
 def param_specs(vehicle_id: int, gains: InnerLoopGains, tau_u_max: float, tau_r_max: float,
-                fw, telemetry: dict[str, float]) -> list[ParamSpec]:
+                fw, telemetry: dict[str, float], wp_speed: float | None = None) -> list[ParamSpec]:
     """The table a GCS sees. ``fw``: the scenario's [firmware] section; ``telemetry``:
-    default rate [Hz] per parameter name of TELEMETRY_PARAMS."""
+    default rate [Hz] per parameter name of TELEMETRY_PARAMS; ``wp_speed`` [m/s]: the
+    ArduPilot face's WP_SPEED (its system id parameter is then MAV_SYSID, as Rover's)."""
     r = "REAL32"
     specs = [
-        ParamSpec("SYSID_THISMAV", "INT32", vehicle_id, vehicle_id, vehicle_id, "",
-                  "MAVLink system id (= vehicle id; fixed by the scenario)"),
+        ParamSpec("SYSID_THISMAV" if wp_speed is None else "MAV_SYSID", "INT32", vehicle_id,
+                  vehicle_id, vehicle_id, "", "MAVLink system id (= vehicle id; fixed by the scenario)"),
         ParamSpec("INL_K_U", r, gains.k_u, 1.0, 1e6, "N s/m", "inner loop surge-speed gain k_u"),
         ParamSpec("INL_K_R", r, gains.k_r, 1.0, 1e6, "N m s", "inner loop yaw-rate gain k_r"),
         ParamSpec("INL_DFILT_S", r, gains.tau_filter_s, 0.05, 60.0, "s",
@@ -57,6 +58,9 @@ def param_specs(vehicle_id: int, gains: InnerLoopGains, tau_u_max: float, tau_r_
     ]
     specs += [ParamSpec(name, r, telemetry[name], 0.0, 50.0, "Hz", f"GCS rate of {msg}")
               for name, msg in TELEMETRY_PARAMS.items()]
+    if wp_speed is not None:
+        specs.append(ParamSpec("WP_SPEED", r, wp_speed, 0.1, 20.0, "m/s",
+                               "GUIDED speed limit (ArduPilot Rover)"))
     return specs
 
 

@@ -34,6 +34,7 @@ from runtime.endpoints import autopilot_address, gcs_address, plant_address, rou
 from runtime.node_io import Stalled, cpu_times, write_rows
 from runtime.process import mark_ready
 from runtime.signals import Setpoint
+from sil.ardupilot_face import TIMEOUT_TEXT, ArdupilotFace
 from sil.build import flight_controller, plant_node
 from sil.firmware.streams import StreamRates
 from sil.flight_controller import TELEMETRY_PARAMS
@@ -60,6 +61,10 @@ class PlantProcess:
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
         vtype = scn.mavlink.vehicle_type
+        self.boot_t0 = time.monotonic()          # the flight controller's boot clock
+        stock = next(v for v in scn.vehicles if v.id == vehicle_id).profile == "ardupilot"
+        self.face = ArdupilotFace(scn.ardupilot, lambda: time.monotonic() - self.boot_t0) \
+            if stock else None
         (run_dir / "mavlink").mkdir(parents=True, exist_ok=True)
         self.tlog = TlogWriter(run_dir / "mavlink" / f"fc-{vehicle_id}.tlog",
                                scn.mavlink.tlog_epoch_s * 1_000_000)
@@ -69,19 +74,21 @@ class PlantProcess:
         self.links = {"companion": FcLink(
             "companion", vehicle_id,
             UdpEndpoint(*plant_address(scn, vehicle_id), *peer, tap=self.tlog, tap_clock=sim_us),
-            VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype), fixed_peer=peer,
+            VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=peer,
             **signing.get("companion", {}))}
         gcs = gcs_address(scn)
         if gcs is not None:
             self.links["gcs"] = FcLink(
                 "gcs", vehicle_id,
                 UdpEndpoint(scn.endpoints.plant_host, 0, *gcs, tap=self.tlog, tap_clock=sim_us),
-                VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype), **signing.get("gcs", {}))
-        rates = {"companion": StreamRates({}),
+                VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), **signing.get("gcs", {}))
+        rates = {"companion": StreamRates({"HEARTBEAT": 1.0} if stock else {}),
                  "gcs": StreamRates({msg: self.fc.params.get(p) for p, msg in TELEMETRY_PARAMS.items()})}
         self.server = VehicleServer(self.fc, {n: link.codec for n, link in self.links.items()},
                                     {n: rates[n] for n in self.links}, on_params=self.apply_params)
-        self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m)
+        self.server.gate = self.face
+        self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m,
+                                        self.boot_us if stock else None)
         self.truth: list[tuple] = []
         # distance-dependent delays: the router needs this plant's true position
         self.truth_pub = TruthPublisher(scn.endpoints.fleet, vehicle_id, router_endpoint(scn)) \
@@ -90,6 +97,7 @@ class PlantProcess:
         self.last_gcs_poll = 0.0
         self.last_resent_heartbeat = 0.0
         self.last_forward = 0.0
+        self.loaded_bring_up_s = scn.ardupilot.bring_up_timeout_s
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
         self.setpoint_drops: dict[str, int] = {}
 
@@ -97,6 +105,9 @@ class PlantProcess:
 
     def now_s(self) -> float:
         return self.node.t_us * 1e-6
+
+    def boot_us(self) -> int:
+        return round((time.monotonic() - self.boot_t0) * 1e6)
 
     def apply_params(self) -> None:
         """Parameters -> plant (at the next step: a tick boundary in lockstep)."""
@@ -131,12 +142,19 @@ class PlantProcess:
             link.send(packet)
 
     def accept(self, sp: Setpoint) -> None:
+        face = self.face
+        if face is not None:   # a Rover target: stamped on arrival, speed capped
+            sp = face.target(sp, self.node.t_us, self.fc.params.get("WP_SPEED"))
         reason = self.fc.accept(sp, self.now_s())
         if reason is not None:
             self.setpoint_drops[reason] = self.setpoint_drops.get(reason, 0) + 1
+        elif face is not None:
+            face.on_target(self.now_s())
 
     def references(self) -> tuple[Setpoint, bool]:
         u, r, motors = self.fc.references()
+        if self.face is not None and self.face.stopped:
+            u, r = 0.0, 0.0     # Rover's GUIDED without targets: stop, stay in GUIDED
         return Setpoint(self.node.t_us, u, r), motors
 
     def poll_gcs(self, throttled: bool) -> None:
@@ -166,10 +184,17 @@ class PlantProcess:
         """Measurement k (and heartbeat / telemetry when due) to the autopilot."""
         link = self.links["companion"]
         codec = link.codec
+        names = self.server.requested["companion"]
+        if self.face is not None:   # no ODOMETRY: the streams the companion asked for
+            names += self.server.rates["companion"].due(time.monotonic())
+            for packet in self.telemetry.packets(codec, names):
+                link.send(packet)
+            names.clear()
+            self.flush(link)
+            return
         m = self.node.measurement()
         self.last_packet = codec.encode_measurement(m)
         link.send(self.last_packet)
-        names = self.server.requested["companion"]
         if k % self.hb_every == 0:
             names.append("HEARTBEAT")
         if k % self.tel_every == 0:
@@ -183,6 +208,9 @@ class PlantProcess:
     def resend(self) -> None:
         """Silence from the autopilot: measurement again, and a HEARTBEAT every wall
         second (a companion starting up waits for one before it commands anything)."""
+        if self.face is not None:    # a stock boat streams what it was asked for, booted or not
+            self.publish(0)
+            return
         link = self.links["companion"]
         self.flush(link)
         link.send(self.last_packet)
@@ -194,7 +222,12 @@ class PlantProcess:
                 link.send(packet)
 
     def check_failsafes(self) -> None:
-        self.fc.state.check(self.now_s())
+        face = self.face
+        if face is None:
+            self.fc.state.check(self.now_s())
+        elif face.timed_out(self.now_s(), self.fc.state.mode.name == "GUIDED"):
+            for name in self.links:
+                self.server.say(name, "warning", TIMEOUT_TEXT)
         self.server.announce()
 
     def record(self) -> None:
@@ -276,7 +309,8 @@ class PlantProcess:
         repeats measurement 0, so a slow-starting autopilot misses no tick."""
         t0 = time.monotonic()
         companion = self.links["companion"]
-        while time.monotonic() - t0 < STALL_S:
+        limit = STALL_S + (self.loaded_bring_up_s if self.face is not None else 0.0)
+        while time.monotonic() - t0 < limit:
             self.poll_gcs(throttled=True)
             setpoints = self.serve(companion, RESEND_S)
             if setpoints:
@@ -284,7 +318,7 @@ class PlantProcess:
                     self.accept(sp)
                 return
             self.resend()
-        raise Stalled(f"plant {self.vid}: no setpoint from the autopilot in {STALL_S:.0f} s")
+        raise Stalled(f"plant {self.vid}: no setpoint from the autopilot in {limit:.0f} s")
 
     def finish(self, loop_stats: dict | None) -> None:
         fc = self.fc

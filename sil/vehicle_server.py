@@ -33,6 +33,7 @@ class VehicleServer:
         self.fc, self.codecs, self.rates = fc, codecs, rates
         self.mission = MissionStore()
         self.on_params = on_params          # called after an accepted PARAM_SET
+        self.gate = None                    # an ArduPilot face (sil/ardupilot_face.py): refusals
         self.out: dict[str, list[bytes]] = {name: [] for name in codecs}
         self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
         self._announced = 0
@@ -78,17 +79,20 @@ class VehicleServer:
 
     def _ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
         codec = self.codecs[link]
-        self.out[link].append(codec.command_ack(command, result, source))
-        if result != "accepted":
+        if result != "accepted":   # the reason first, then the ACK (as ArduPilot orders them)
             self.refused_commands += 1
             if text:
                 self.say(link, "warning", text)
+        self.out[link].append(codec.command_ack(command, result, source))
 
     def _command(self, link: str, cmd: Command, source, t_s: float) -> None:
         p, state = cmd.params, self.fc.state
         if cmd.command == CMD_ARM_DISARM:
             if p[0] not in (0.0, 1.0):
                 return self._ack(link, cmd.command, "denied", source, f"Arm: param1 {p[0]:g} not 0/1")
+            why = self.gate.arm_refusal() if self.gate is not None and p[0] == 1.0 else None
+            if why is not None:
+                return self._ack(link, cmd.command, "failed", source, why)
             out = state.arm(t_s) if p[0] == 1.0 else state.disarm(t_s)
             return self._ack(link, cmd.command, out.result.value, source)
         if cmd.command in (CMD_DO_SET_MODE, MSG_SET_MODE):
@@ -126,6 +130,9 @@ class VehicleServer:
         if name is None:
             return self._ack(link, cmd.command, "denied", source,
                              f"Mode {custom:g} unknown (base {base:g})")
+        why = self.gate.mode_refusal(name) if self.gate is not None else None
+        if why is not None:
+            return self._ack(link, cmd.command, "failed", source, why)
         out = self.fc.state.set_mode(Mode[name], t_s)
         return self._ack(link, cmd.command, out.result.value, source)
 

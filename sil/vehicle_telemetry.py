@@ -3,22 +3,27 @@
 Positions are the noisy sensor sample (a simulated fix); ground velocity is the true
 one (eq. 1 with the current: what GNSS measures to a few cm/s), so a GCS sees the
 drift the current causes; the water speed (VFR_HUD airspeed) is the measured surge.
-Sim time stamps every message. Home is where the vehicle was first armed.
+Sim time stamps every message (the ArduPilot face: its boot clock). Home is where the
+vehicle was first armed; the EKF origin (GPS_GLOBAL_ORIGIN, and what LOCAL_POSITION_NED
+is relative to, on the ArduPilot face) is where it was at boot.
 """
 from __future__ import annotations
 
 import math
 
-from comms.mavlink_vehicle import VehicleCodec
+from comms.mavlink_vehicle import VehicleCodec, global_from_local
 
 
 class TelemetryMaker:
-    def __init__(self, node, fc, scn, position_sigma_m: float):
+    def __init__(self, node, fc, scn, position_sigma_m: float, boot_us=None):
         self.node, self.fc = node, fc
         m = scn.mavlink
         self.origin = (m.origin_lat_deg, m.origin_lon_deg, m.origin_alt_m)
         self.sigma = position_sigma_m
         self.home: tuple[float, float] | None = None
+        self.boot_us = boot_us    # None: stamps in sim time (our profile)
+        # ArduPilot face: LOCAL_POSITION_NED about the EKF origin, the position at boot
+        self.ekf_origin = tuple(node.truth[:2]) if boot_us is not None else (0.0, 0.0)
 
     def ground_velocity(self) -> tuple[float, float]:
         """True velocity over ground, North and East [m/s] (eq. 1 plus the current)."""
@@ -30,6 +35,8 @@ class TelemetryMaker:
     def packets(self, codec: VehicleCodec, names) -> list[bytes]:
         out = []
         m = self.node.measurement()
+        if self.boot_us is not None:
+            m = m._replace(t_us=self.boot_us())
         state = self.fc.state
         if self.home is None and state.armed:
             self.home = (m.x_m, m.y_m)
@@ -38,6 +45,9 @@ class TelemetryMaker:
                 out.append(codec.vehicle_heartbeat(state.armed, state.mode.name, state.system_status))
             elif name == "ATTITUDE":
                 out.append(codec.encode_attitude(m.t_us, m.heading_rad, m.yaw_rate_rps))
+            elif name == "GPS_GLOBAL_ORIGIN":
+                lat, lon = global_from_local(*self.ekf_origin, self.origin[0], self.origin[1])
+                out.append(codec.gps_global_origin(m.t_us, lat, lon, self.origin[2]))
             elif name == "AUTOPILOT_VERSION":
                 out.append(codec.autopilot_version())
             elif name == "SYS_STATUS":
@@ -53,7 +63,8 @@ class TelemetryMaker:
                 elif name == "GPS_RAW_INT":
                     out.append(codec.gps_raw(m.t_us, m.x_m, m.y_m, vn, ve, self.sigma, self.origin))
                 elif name == "LOCAL_POSITION_NED":
-                    out.append(codec.local_position(m.t_us, m.x_m, m.y_m, vn, ve))
+                    ox, oy = self.ekf_origin
+                    out.append(codec.local_position(m.t_us, m.x_m - ox, m.y_m - oy, vn, ve))
                 elif name == "VFR_HUD":
                     limit = self.node.params.tau_u_max
                     out.append(codec.vfr_hud(m.surge_mps, vn, ve, m.heading_rad,

@@ -78,3 +78,22 @@ def current_in_body(vcx: float, vcy: float, psi: float) -> tuple[float, float]:
     """v_hat_c = R(psi)' v_hat_c,xy: the current estimate in the body frame [m/s]."""
     c, s = math.cos(psi), math.sin(psi)
     return c * vcx + s * vcy, -s * vcx + c * vcy
+
+
+def surge_from_ground_velocity(vn: float, ve: float, psi: float, vcx_hat: float,
+                               vcy_hat: float) -> float:
+    """Surge through the water for eq. (6) when the vehicle reports only its velocity
+    over ground (a stock boat): u_r = [cos psi, sin psi] (v_ground - v_c_hat)  [m/s].
+
+    What it does to the observer: in (6a) the predicted velocity along the heading h
+    becomes h'v_ground, measured, so the along-heading component of v_c_hat no longer
+    enters the position prediction; (6b) still integrates K_c (p - p_hat), and p_hat
+    tracks p along h through K_p alone. The current is then observable only across
+    the heading (through v_hat_r and the n-component of v_c_hat), and its along-heading
+    component only through heading changes (turns): Property 2's setting no longer
+    holds, convergence is slower and rests on the path turning. On a straight leg the
+    along-heading current error is held, not corrected; u_r itself is as good as
+    h'(v_ground) and the current estimate's along-heading error.
+    """
+    c, s = math.cos(psi), math.sin(psi)
+    return c * (vn - vcx_hat) + s * (ve - vcy_hat)

@@ -44,6 +44,7 @@ class Mode(enum.IntEnum):
     """Abstract modes; the MAVLink custom_mode numbers are mapped elsewhere."""
     HOLD = 1    # the safe state: zero surge and yaw-rate references, the vehicle stops
     GUIDED = 2  # setpoints from the companion computer
+    MANUAL = 3  # a person's sticks; the SIL has none, so no thrust: the vehicle drifts
 
 
 class Result(enum.Enum):
@@ -197,9 +198,9 @@ class VehicleState:
         """(u_ref [m/s], r_ref [rad/s], motors_on) for the inner loop.
 
         Armed and GUIDED: the companion's (u_d, r_d); armed and HOLD: (0, 0);
-        disarmed: (0, 0) with the motors off.
+        disarmed, or MANUAL (no sticks in the SIL): (0, 0) with the motors off.
         """
-        if not self.armed:
+        if not self.armed or self.mode == Mode.MANUAL:
             return 0.0, 0.0, False
         if self.mode == Mode.GUIDED:
             return u_d, r_d, True

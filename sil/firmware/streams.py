@@ -39,7 +39,9 @@ class StreamRates:
             if hz <= 0.0:
                 continue
             last = self._last.get(name)
-            if last is None or now_s - last >= 1.0 / hz - 1e-9:
+            # 5 % of a period early still counts: a caller at exactly the stream's rate
+            # (a 10 Hz stream polled by a 10 Hz loop) must not skip every other period
+            if last is None or now_s - last >= 0.95 / hz:
                 # keep the phase: advance by whole periods, never drift behind now
                 self._last[name] = now_s if last is None or now_s - last > 2.0 / hz else last + 1.0 / hz
                 out.append(name)

@@ -1,0 +1,141 @@
+"""Driving a stock ArduPilot Rover boat (vehicle profile "ardupilot").
+
+A profile says how to arm, which modes, which messages carry the state, which rates
+to request and which clock the stamps are on .
+For ArduPilot Rover, from its documented behaviour:
+
+- arm with MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1) and enter GUIDED (custom mode
+  15) with MAV_CMD_DO_SET_MODE (param1 = 1, custom mode enabled); both are refused for
+  a while after boot (arming checks, EKF not yet using GPS): retried with back-off,
+  the vehicle's STATUSTEXT reasons reported, a clear error at the time limit;
+- no ODOMETRY: LOCAL_POSITION_NED (x, y, vx, vy about the EKF origin), ATTITUDE (yaw,
+  yaw rate), GLOBAL_POSITION_INT and GPS_GLOBAL_ORIGIN, asked for with
+  MAV_CMD_SET_MESSAGE_INTERVAL; the EKF origin is placed against the scenario's
+  geodetic origin (they differ in general);
+- stamps are on the vehicle's boot clock: the autopilot runs on the wall clock, takes
+  the newest state at each tick and checks its age;
+- in GUIDED a body-frame SET_POSITION_TARGET_LOCAL_NED (mask 1511) is a speed and a
+  turn rate, capped at WP_SPEED; Rover stops after 3 s without a target, so setpoints
+  stream at the control rate.
+
+Surge through the water: ``water_speed = "measured"`` takes VFR_HUD.airspeed (a boat
+with a water-speed sensor), "estimate" the heading projection of the ground velocity
+minus the current estimate (autopilot/core/observer.py:surge_from_ground_velocity).
+
+Handover (a person switches the vehicle out of GUIDED, to HOLD or MANUAL, on a GCS):
+the autopilot stops commanding at once and says so (STATUSTEXT, NAMED_VALUE_FLOAT
+``cpf_cmd`` = 0, its log). Its coordination state keeps running on the vehicle's
+real state (observer, gamma, the coordinator and its messages), so the fleet keeps
+its formation with the held vehicle (Strategy II's targets wait for it). It resumes
+commanding only when the vehicle is back in GUIDED by the operator's hand: the
+autopilot never takes GUIDED back itself. State older than ``state_max_age_s``:
+the same stop (Rover's own 3 s timeout then stops the boat), resumed when fresh
+state returns; the node does not step on stale state.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+from autopilot.core.observer import surge_from_ground_velocity
+from comms.mavlink_codec import local_from_global
+from runtime.clock import FixedRateLoop
+from runtime.signals import Measurement
+
+GUIDED_MODE = 15
+STATE_STREAMS = (32, 30, 33, 49)     # LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN
+VFR_HUD = 74
+KEEP = frozenset({"COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "LOCAL_POSITION_NED", "ATTITUDE",
+                  "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN", "VFR_HUD"})
+
+
+class Fresh(NamedTuple):
+    msg: object
+    arrived_s: float      # wall clock [s] of its arrival
+
+
+class StockState:
+    """The newest state a stock vehicle reported, turned into a Measurement."""
+
+    def __init__(self, scenario_origin: tuple[float, float], max_age_s: float, water_speed: str):
+        self.origin = scenario_origin
+        self.max_age_s, self.water_speed = max_age_s, water_speed
+        self.newest: dict[str, Fresh] = {}
+        self.ekf_origin_xy: tuple[float, float] | None = None   # in the scenario frame [m]
+
+    def on_message(self, msg, now_s: float) -> None:
+        kind = msg.get_type()
+        if kind == "GPS_GLOBAL_ORIGIN":
+            self.ekf_origin_xy = local_from_global(msg.latitude, msg.longitude, *self.origin)
+        self.newest[kind] = Fresh(msg, now_s)
+
+    def why_not(self, now_s: float) -> str | None:
+        """Why no measurement can be made now (None: it can)."""
+        if self.ekf_origin_xy is None:
+            return "no GPS_GLOBAL_ORIGIN"
+        kinds = ("LOCAL_POSITION_NED", "ATTITUDE") + (("VFR_HUD",) if self.water_speed == "measured" else ())
+        for kind in kinds:
+            fresh = self.newest.get(kind)
+            if fresh is None:
+                return f"no {kind}"
+            if now_s - fresh.arrived_s > self.max_age_s:
+                return f"{kind} {now_s - fresh.arrived_s:.1f} s old"
+        return None
+
+    def measurement(self, t_us: int, vc_hat: tuple[float, float]) -> Measurement:
+        """Scenario-frame pose, surge through the water and yaw rate (call when
+        ``why_not`` is None). ``vc_hat``: the observer's current estimate (N, E) [m/s]."""
+        lpn = self.newest["LOCAL_POSITION_NED"].msg
+        att = self.newest["ATTITUDE"].msg
+        ox, oy = self.ekf_origin_xy
+        psi = att.yaw
+        if self.water_speed == "measured":
+            surge = self.newest["VFR_HUD"].msg.airspeed
+        else:
+            surge = surge_from_ground_velocity(lpn.vx, lpn.vy, psi, *vc_hat)
+        out = Measurement(t_us, ox + lpn.x, oy + lpn.y, psi, surge, att.yawspeed)
+        if not all(math.isfinite(v) for v in out[1:]):
+            raise ValueError("non-finite state from the vehicle")
+        return out
+
+
+def run_stock(proc) -> dict:
+    """The fixed-rate loop on the wall clock (an AutopilotProcess ``proc``): each tick
+    takes the newest state and commands unless the vehicle is out of GUIDED (handover)
+    or its state is stale; see the module docstring for the rules."""
+    dt_s = proc.dt_us * 1e-6
+    loop = FixedRateLoop(dt_s)
+    port, codec = proc.port, proc.port.codec
+    paused: str | None = None
+    pauses: list[tuple[float, str]] = []
+    loop.start()
+    for k in range(proc.n_ticks):
+        proc.drain_mavlink(0.0)
+        now = time.monotonic()
+        for msg in port.receiver.inbox:
+            proc.stock.on_message(msg, now)
+        port.receiver.inbox = []
+        proc.drain_bus(0.0)
+        hb = port.receiver.last_heartbeat
+        guided = hb is not None and hb.custom_mode == GUIDED_MODE and hb.base_mode & 128
+        why = proc.stock.why_not(now)
+        reason = why or (None if guided else "vehicle not in GUIDED (operator)")
+        if reason != paused:
+            state = f"stopped commanding: {reason}" if reason else "commanding again"
+            print(f"autopilot {proc.vid}: {state}", flush=True)
+            port.send(codec.statustext("warning" if reason else "info", f"CPF {state}"[:50]))
+            port.send(codec.encode_named_float(k * proc.dt_us, "cpf_cmd", 0.0 if reason else 1.0))
+            pauses.append((k * dt_s, reason or ""))
+            paused = reason
+        if why is None:
+            est = proc.node.est
+            vc_hat = (est[2], est[3]) if est is not None else (0.0, 0.0)
+            meas = proc.stock.measurement(k * proc.dt_us, vc_hat)
+            proc.tick(k, meas, proc.take_inbox(None), command=guided)
+        else:
+            proc.ready(k + 1)      # the router counts this vehicle's progress all the same
+            if k % proc.hb_every == 0:
+                port.send(proc.heartbeat_packet())
+        loop.wait()
+    return dict(loop.stats(), wall_s=time.monotonic() - loop.t0, pauses=pauses)

@@ -39,13 +39,19 @@ import time
 from typing import NamedTuple
 
 from autopilot.core.observer import surge_from_ground_velocity
-from comms.mavlink_codec import local_from_global
+from comms.mavlink_codec import PLANT_COMPONENT, local_from_global
+from comms.mavlink_vehicle import CUSTOM_MODES, MODE_FLAG_ARMED, STREAM_NUMBERS
 from runtime.clock import FixedRateLoop
 from runtime.signals import Measurement
 
-GUIDED_MODE = 15
-STATE_STREAMS = (32, 30, 33, 49)     # LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN
-VFR_HUD = 74
+GUIDED_MODE = CUSTOM_MODES["surface_boat"]["GUIDED"]          # Rover: 15
+STATE_STREAMS = tuple(STREAM_NUMBERS[n] for n in (
+    "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN"))
+VFR_HUD = STREAM_NUMBERS["VFR_HUD"]
+# plausibility of a stock vehicle's state: anything beyond is dropped and counted
+MAX_RANGE_M = 100_000.0      # from the EKF origin, and of the EKF origin from the scenario's
+MAX_SPEED_MPS = 20.0
+MAX_YAW_RATE_RPS = 10.0
 KEEP = frozenset({"COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "LOCAL_POSITION_NED", "ATTITUDE",
                   "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN", "VFR_HUD"})
 
@@ -63,24 +69,35 @@ class StockState:
         self.max_age_s, self.water_speed = max_age_s, water_speed
         self.newest: dict[str, Fresh] = {}
         self.ekf_origin_xy: tuple[float, float] | None = None   # in the scenario frame [m]
+        self.rejected: dict[str, int] = {}    # implausible messages dropped, per type
 
     def on_message(self, msg, now_s: float) -> None:
+        """Keep the newest plausible state message; drop (and count) anything else."""
         kind = msg.get_type()
+        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "GPS_GLOBAL_ORIGIN"):
+            return
+        if not _plausible(kind, msg):
+            self.rejected[kind] = self.rejected.get(kind, 0) + 1
+            return
         if kind == "GPS_GLOBAL_ORIGIN":
-            self.ekf_origin_xy = local_from_global(msg.latitude, msg.longitude, *self.origin)
+            xy = local_from_global(msg.latitude, msg.longitude, *self.origin)
+            if math.hypot(*xy) > MAX_RANGE_M:
+                self.rejected[kind] = self.rejected.get(kind, 0) + 1
+                return
+            self.ekf_origin_xy = xy
         self.newest[kind] = Fresh(msg, now_s)
 
-    def why_not(self, now_s: float) -> str | None:
-        """Why no measurement can be made now (None: it can)."""
+    def why_not(self, now_s: float) -> tuple[str, str] | None:
+        """(kind, text) of why no measurement can be made now; None: it can."""
         if self.ekf_origin_xy is None:
-            return "no GPS_GLOBAL_ORIGIN"
+            return "origin", "no GPS_GLOBAL_ORIGIN"
         kinds = ("LOCAL_POSITION_NED", "ATTITUDE") + (("VFR_HUD",) if self.water_speed == "measured" else ())
         for kind in kinds:
             fresh = self.newest.get(kind)
             if fresh is None:
-                return f"no {kind}"
+                return kind, f"no {kind}"
             if now_s - fresh.arrived_s > self.max_age_s:
-                return f"{kind} {now_s - fresh.arrived_s:.1f} s old"
+                return kind, f"{kind} {now_s - fresh.arrived_s:.1f} s old"
         return None
 
     def measurement(self, t_us: int, vc_hat: tuple[float, float]) -> Measurement:
@@ -100,6 +117,18 @@ class StockState:
         return out
 
 
+def _plausible(kind: str, m) -> bool:
+    if kind == "LOCAL_POSITION_NED":
+        values, limits = (m.x, m.y, m.vx, m.vy), (MAX_RANGE_M,) * 2 + (MAX_SPEED_MPS,) * 2
+    elif kind == "ATTITUDE":
+        values, limits = (m.yaw, m.yawspeed), (math.pi + 1e-3, MAX_YAW_RATE_RPS)
+    elif kind == "VFR_HUD":
+        values, limits = (m.airspeed,), (MAX_SPEED_MPS,)
+    else:   # GPS_GLOBAL_ORIGIN [deg * 1e7]
+        values, limits = (m.latitude, m.longitude), (900_000_000, 1_800_000_000)
+    return all(math.isfinite(v) and abs(v) <= lim for v, lim in zip(values, limits))
+
+
 def run_stock(proc) -> dict:
     """The fixed-rate loop on the wall clock (an AutopilotProcess ``proc``): each tick
     takes the newest state and commands unless the vehicle is out of GUIDED (handover)
@@ -107,8 +136,9 @@ def run_stock(proc) -> dict:
     dt_s = proc.dt_us * 1e-6
     loop = FixedRateLoop(dt_s)
     port, codec = proc.port, proc.port.codec
-    paused: str | None = None
+    paused: str | None = None            # the kind of reason commanding is stopped for
     pauses: list[tuple[float, str]] = []
+    vehicle_hb = None                     # the vehicle's own (component 1) last HEARTBEAT
     loop.start()
     for k in range(proc.n_ticks):
         proc.drain_mavlink(0.0)
@@ -118,16 +148,19 @@ def run_stock(proc) -> dict:
         port.receiver.inbox = []
         proc.drain_bus(0.0)
         hb = port.receiver.last_heartbeat
-        guided = hb is not None and hb.custom_mode == GUIDED_MODE and hb.base_mode & 128
+        if hb is not None and hb.component_id == PLANT_COMPONENT:
+            vehicle_hb = hb
+        guided = vehicle_hb is not None and vehicle_hb.custom_mode == GUIDED_MODE \
+            and bool(vehicle_hb.base_mode & MODE_FLAG_ARMED)
         why = proc.stock.why_not(now)
-        reason = why or (None if guided else "vehicle not in GUIDED (operator)")
-        if reason != paused:
-            state = f"stopped commanding: {reason}" if reason else "commanding again"
+        reason = why or (None if guided else ("mode", "vehicle not in GUIDED (operator)"))
+        if (reason and reason[0]) != paused:
+            state = f"stopped commanding: {reason[1]}" if reason else "commanding again"
             print(f"autopilot {proc.vid}: {state}", flush=True)
             port.send(codec.statustext("warning" if reason else "info", f"CPF {state}"[:50]))
             port.send(codec.encode_named_float(k * proc.dt_us, "cpf_cmd", 0.0 if reason else 1.0))
-            pauses.append((k * dt_s, reason or ""))
-            paused = reason
+            pauses.append((k * dt_s, reason[1] if reason else ""))
+            paused = reason and reason[0]
         if why is None:
             est = proc.node.est
             vc_hat = (est[2], est[3]) if est is not None else (0.0, 0.0)
@@ -138,4 +171,5 @@ def run_stock(proc) -> dict:
             if k % proc.hb_every == 0:
                 port.send(proc.heartbeat_packet())
         loop.wait()
-    return dict(loop.stats(), wall_s=time.monotonic() - loop.t0, pauses=pauses)
+    return dict(loop.stats(), wall_s=time.monotonic() - loop.t0, pauses=pauses,
+                state_rejected=proc.stock.rejected)

@@ -147,8 +147,8 @@ class BringUp:
         guided = self.codec.mode_number("GUIDED")
         self.command("GUIDED", CMD_DO_SET_MODE, float(MODE_FLAG_CUSTOM), float(guided), persist=True)
         port = self.proc.port
-        self.wait_for("HEARTBEAT in GUIDED", lambda: port.receiver.last_heartbeat is not None
-                      and port.receiver.last_heartbeat.custom_mode == guided)
+        self.wait_for("HEARTBEAT in GUIDED", lambda: (hb := port.receiver.last_heartbeat) is not None
+                      and hb.component_id == PLANT_COMPONENT and hb.custom_mode == guided)
         return wp_speed
 
     def upload(self, items) -> None:

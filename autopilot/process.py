@@ -27,7 +27,7 @@ from runtime.config import LoadedScenario
 from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
                                router_clock_address, router_endpoint)
 from runtime.node_io import Stalled, cpu_times, write_rows
-from runtime.process import mark_ready
+from runtime.process import Stopped, mark_ready
 from runtime.signals import Measurement, Setpoint
 
 RESEND_S = 0.05        # re-send the last setpoint after this much silence from the plant
@@ -178,6 +178,7 @@ class AutopilotProcess:
                   f"{time.monotonic() - t0:.1f} s", flush=True)
             return
         companion.BringUp(self, self.port.codec, CONNECT_S).run(self.mission)
+        self.port.receiver.keep = frozenset()   # started: acks and texts are no longer kept
         print(f"autopilot {self.vid}: mission uploaded ({len(self.mission)} items), armed, GUIDED "
               f"in {time.monotonic() - t0:.2f} s", flush=True)
 
@@ -314,6 +315,9 @@ def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
         else:
             loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish(loop_stats)
+    except Stopped:
+        proc.finish(None)   # what was recorded so far, for the harness to keep
+        raise
     finally:
         proc.close()
     return 0

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from comms.mavlink_codec import MavlinkCodec, MavlinkReceiver
-from comms.mavlink_udp import TlogWriter, UdpEndpoint
+from comms.mavlink_udp import TlogWriter, UdpEndpoint, resolved
 from comms.mavlink_vehicle import crc_extra_of
 from runtime.signals import Measurement, Setpoint
 
@@ -29,6 +29,9 @@ class MavlinkPort:
         # comes in before it is parsed; drops counted in ``signing_drops``
         self.signer, self.verifier = signer, verifier
         self.signing_drops: dict[str, int] = {}
+        # without signing, only datagrams from the peer the link was set up with count
+        self.fixed_peer = None if verifier is not None else resolved(peer)
+        self.wrong_address = 0
         self.now_us = 0
         self.tlog = TlogWriter(tlog_path, tlog_epoch_us) if tlog_path is not None else None
         self.udp = UdpEndpoint(bind[0], bind[1], peer[0], peer[1], tap=self.tlog,
@@ -52,8 +55,11 @@ class MavlinkPort:
     def signals(self, timeout_s: float) -> list[Measurement | Setpoint]:
         """Measurements / setpoints received within ``timeout_s`` (others counted)."""
         out = []
-        verifier = self.verifier
-        for datagram in self.udp.recv(timeout_s):
+        verifier, peer = self.verifier, self.fixed_peer
+        for datagram, address in self.udp.recv_from(timeout_s):
+            if peer is not None and address != peer:
+                self.wrong_address += 1
+                continue
             if verifier is not None:
                 reason = verifier.check(datagram)
                 if reason is not None:
@@ -65,7 +71,7 @@ class MavlinkPort:
     def counters(self) -> dict:
         return {"udp": dict(self.udp.counters), "mavlink": dict(self.receiver.counters),
                 "ignored_types": dict(self.receiver.ignored_types),
-                "signing_drops": dict(self.signing_drops)}
+                "signing_drops": dict(self.signing_drops), "wrong_address": self.wrong_address}
 
     def close(self) -> None:
         self.udp.close()

@@ -24,6 +24,11 @@ _TS = struct.Struct(">Q")  # tlog record timestamp: uint64 big endian [us since 
 _MAX_DATAGRAM = 65535
 
 
+def resolved(address: tuple[str, int]) -> tuple[str, int]:
+    """(IPv4 address, port) as recvfrom reports a datagram's source (host names resolved)."""
+    return socket.gethostbyname(address[0]), int(address[1])
+
+
 class PortInUseError(OSError):
     """A UDP port is already bound by another socket (we never share ports)."""
 

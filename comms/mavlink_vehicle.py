@@ -36,8 +36,8 @@ CMD_REQUEST_MESSAGE = _mav.MAV_CMD_REQUEST_MESSAGE              # 512
 CMD_REQUEST_CAPABILITIES = _mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES  # 520
 CMD_GET_HOME_POSITION = _mav.MAV_CMD_GET_HOME_POSITION          # 410 (MAVProxy asks every 2 s)
 MSG_SET_MODE = _mav.MAVLINK_MSG_ID_SET_MODE  # COMMAND_ACK.command for a SET_MODE message (as ArduPilot)
-ARM_FORCE_MAGIC = 21196                      # param2 of an arm/disarm that skips checks
 MODE_FLAG_CUSTOM = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # DO_SET_MODE param1 / SET_MODE base_mode
+MODE_FLAG_ARMED = _mav.MAV_MODE_FLAG_SAFETY_ARMED          # HEARTBEAT.base_mode: armed
 
 RESULTS = {"accepted": _mav.MAV_RESULT_ACCEPTED, "denied": _mav.MAV_RESULT_DENIED,
            "failed": _mav.MAV_RESULT_FAILED, "unsupported": _mav.MAV_RESULT_UNSUPPORTED,
@@ -73,6 +73,8 @@ VEHICLE_REQUESTS = frozenset({
     "NAMED_VALUE_FLOAT"})
 MISSION_ITEM_WAYPOINT = _mav.MAV_CMD_NAV_WAYPOINT
 MISSION_FRAME = _mav.MAV_FRAME_GLOBAL_INT
+# frames an uploaded waypoint may be in (lat/lon [deg * 1e7]); the vehicle serves them as MISSION_FRAME
+MISSION_FRAMES = (_mav.MAV_FRAME_GLOBAL_INT, _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 MISSION_RESULTS = {"accepted": _mav.MAV_MISSION_ACCEPTED, "denied": _mav.MAV_MISSION_DENIED,
                    "error": _mav.MAV_MISSION_ERROR, "invalid_sequence": _mav.MAV_MISSION_INVALID_SEQUENCE,
                    "no_space": _mav.MAV_MISSION_NO_SPACE, "unsupported": _mav.MAV_MISSION_UNSUPPORTED}
@@ -316,7 +318,7 @@ class VehicleCodec(MavlinkCodec):
 
     def mission_item(self, seq: int, count: int, lat_e7: int, lon_e7: int, alt_m: float,
                      target: tuple[int, int], legacy: bool = False) -> bytes:
-        """Waypoint ``seq`` of a mission (seq 0 is home, as ArduPilot stores it)."""
+        """Waypoint ``seq`` of a mission."""
         if legacy:  # MISSION_REQUEST: float degrees
             return self.pack(self.mav.mission_item_encode(
                 *target, seq, _mav.MAV_FRAME_GLOBAL, MISSION_ITEM_WAYPOINT, 0, 1, 0, 0, 0, 0,

@@ -20,7 +20,7 @@ from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_clock_address, router_clock_address, router_endpoint
 from runtime.node_io import Stalled, cpu_times
-from runtime.process import mark_ready
+from runtime.process import Stopped, mark_ready
 
 STALL_S = 30.0
 
@@ -140,6 +140,9 @@ def main(loaded: LoadedScenario, mode: str, run_dir) -> int:
         mark_ready(run_dir, "router")
         proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish()
+    except Stopped:
+        proc.finish()   # the ledger so far, for the harness to keep
+        raise
     finally:
         proc.close()
     return 0

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 
 import tomli_w
@@ -47,40 +48,93 @@ def simulate(loaded, mode: str, tmp, show: bool):
 
 
 def run_command(args) -> int:
-    from sil.metrics import estimator_desync
-    from sil.outputs import analyse, default_out_dir, staged_dir, write_run
+    """Exit status: 0 completed, 130 interrupted, 1 failed; the run directory is written
+    in every case, with metrics.json ``status`` saying which."""
+    from sil.outputs import default_out_dir, prepare_out_dir
 
+    signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
-    loaded.scenario.check_mode(args.mode)
-    out = args.out if args.out is not None else default_out_dir(loaded)
+    scn = loaded.scenario
+    scn.check_mode(args.mode)
+    if scn.run.duration_s * scn.run.control_rate_hz < 1.0:
+        raise ConfigError(f"run.duration_s = {scn.run.duration_s} is shorter than one control "
+                          f"period (1 / run.control_rate_hz = {1.0 / scn.run.control_rate_hz:g} s)")
+    out = prepare_out_dir(args.out if args.out is not None else default_out_dir(loaded),
+                          args.overwrite)
     show = not args.quiet and sys.stderr.isatty()
     if show and args.mode != "inprocess":
-        print(f"cpf: running {loaded.scenario.run.name} in {args.mode} mode "
-              f"({1 + 2 * len(loaded.scenario.vehicles)} processes)...", file=sys.stderr)
-    with staged_dir(out, args.overwrite) as tmp:
-        with (tmp / "scenario.resolved.toml").open("wb") as f:
-            tomli_w.dump(loaded.resolved_dict(), f)
-        result = simulate(loaded, args.mode, tmp, show)
-        v, derived, metrics = analyse(
-            loaded, result.recorder.columns(), mode=args.mode,
-            wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
-            saturated_steps=result.saturated_steps, plant_steps=result.plant_steps)
-        metrics.update(result.message_counts)
-        metrics.update(estimator_desync(result.recorder.estimates))
-        result.recorder.write_estimates_csv(tmp / "estimates.csv")
-        metrics.update(result.extra)
-        if result.channel is not None:
-            with (tmp / "router.jsonl").open("w") as f:
-                for rec in result.channel.sorted_ledger():
-                    f.write(json.dumps(rec.as_dict()) + "\n")
-        write_run(tmp, loaded, result.recorder, metrics, v, derived, plots=not args.no_plots)
-        if not args.no_plots:
-            from sil.plot_links import plot_links
-            ledger = [json.loads(line) for line in (tmp / "router.jsonl").read_text().splitlines()]
-            plot_links(tmp / "plots" / "links.png", ledger, f"{loaded.scenario.run.name}: link events")
+        print(f"cpf: running {scn.run.name} in {args.mode} mode "
+              f"({1 + 2 * len(scn.vehicles)} processes)...", file=sys.stderr)
+    with (out / "scenario.resolved.toml").open("wb") as f:
+        tomli_w.dump(loaded.resolved_dict(), f)
+    error = None
+    try:
+        result = simulate(loaded, args.mode, out, show)
+    except KeyboardInterrupt:
+        result = salvage(loaded, args.mode, out, "interrupted")
+    except RuntimeError as exc:      # a child failed, or the run did not start or end
+        error = exc
+        result = salvage(loaded, args.mode, out, "failed: " + str(exc).splitlines()[0])
+    metrics = write_outputs(out, loaded, result, args)
+    if result.status == "interrupted":
+        print(f"cpf: interrupted at sim time {metrics['sim_time_s']:g} s; every process it "
+              f"started has been stopped; what was recorded is in {out}", file=sys.stderr)
+        return 130
+    if error is not None:
+        print(f"cpf: error: {error}\ncpf: what was recorded is in {out}", file=sys.stderr)
+        return 1
     if not args.quiet:
         print(summary(out, metrics))
     return 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def salvage(loaded, mode: str, out, status: str):
+    """The SimResult of a run that did not complete: whatever its processes wrote."""
+    from sil.inprocess import SimResult
+    from sil.record import Recorder
+    if mode != "inprocess":
+        from sil.multiprocess import collect
+        try:
+            return collect(loaded, mode, out, status)
+        except (OSError, ValueError, KeyError):   # a process left nothing readable
+            pass
+    return SimResult(Recorder(), 0.0, 0.0, 0, 0, status=status)
+
+
+def write_outputs(out, loaded, result, args) -> dict:
+    """timeseries, estimates, ledger, metrics (with status) and plots of ``result``."""
+    from sil.metrics import estimator_desync
+    from sil.outputs import analyse, write_run, write_status
+    base = {"status": result.status, "sim_time_s": result.sim_time_s, "mode": args.mode,
+            "seed": loaded.scenario.run.seed}
+    if result.channel is not None:
+        with (out / "router.jsonl").open("w") as f:
+            for rec in result.channel.sorted_ledger():
+                f.write(json.dumps(rec.as_dict()) + "\n")
+    result.recorder.write_estimates_csv(out / "estimates.csv")
+    if not result.recorder.rows:
+        result.recorder.write_csv(out / "timeseries.csv")
+        write_status(out, base)
+        return base
+    v, derived, metrics = analyse(
+        loaded, result.recorder.columns(), mode=args.mode,
+        wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
+        saturated_steps=result.saturated_steps, plant_steps=result.plant_steps)
+    metrics.update(result.message_counts)
+    metrics.update(estimator_desync(result.recorder.estimates))
+    metrics.update(result.extra)
+    metrics.update(base)
+    plots = not args.no_plots and result.status == "completed"
+    write_run(out, loaded, result.recorder, metrics, v, derived, plots=plots)
+    if plots:
+        from sil.plot_links import plot_links
+        ledger = [json.loads(line) for line in (out / "router.jsonl").read_text().splitlines()]
+        plot_links(out / "plots" / "links.png", ledger, f"{loaded.scenario.run.name}: link events")
+    return metrics
 
 
 def summary(out, m) -> str:

@@ -33,6 +33,7 @@ class ArdupilotFace:
         self.cfg, self.boot_s = cfg, boot_s
         self.last_target_s: float | None = None   # sim time of the last accepted target
         self.stopped = False
+        self._last_stamp_us = -1
 
     def arm_refusal(self) -> str | None:
         return ARM_REFUSED if self.boot_s() < self.cfg.face_arm_after_s else None
@@ -43,9 +44,11 @@ class ArdupilotFace:
         return None
 
     def target(self, sp: Setpoint, now_us: int, wp_speed: float) -> Setpoint:
-        """A GUIDED target as Rover reads it: stamped on arrival, speed capped."""
+        """A GUIDED target as Rover reads it: stamped on arrival (later ones of the same
+        step 1 us apart, so the newest wins), speed capped at ``wp_speed``."""
         u = max(-wp_speed, min(wp_speed, sp.surge_mps))
-        return Setpoint(now_us, u, sp.yaw_rate_rps)
+        self._last_stamp_us = max(now_us, self._last_stamp_us + 1)
+        return Setpoint(self._last_stamp_us, u, sp.yaw_rate_rps)
 
     def on_target(self, now_s: float) -> None:
         self.last_target_s = now_s

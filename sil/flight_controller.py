@@ -78,6 +78,7 @@ class FlightController:
         self.envelope = self._envelope()
         self.last_accepted_s: float | None = None
         self.setpoint = (0.0, 0.0)
+        self.drops: dict[str, int] = {}   # setpoints the guard dropped, per reason (in-process)
 
     def _failsafe_config(self) -> FailsafeConfig:
         p = self.params

@@ -31,6 +31,7 @@ class SimResult:
     message_counts: dict = field(default_factory=dict)   # ledger fates (Channel.counts)
     extra: dict = field(default_factory=dict)            # mode-specific metrics
     channel: Channel | None = None                       # in-process: the ledger itself
+    status: str = "completed"                            # or "interrupted", "failed: <why>"
 
 
 def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
@@ -57,6 +58,25 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
     every = max(1, n_ticks // 100)
     wall0 = time.perf_counter()
     nodes = [(i, plants[i], autopilots[i], fcs[i]) for i in ids]
+    status = "completed"
+    try:
+        _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every)
+    except KeyboardInterrupt:   # Ctrl-C: keep what was recorded, say so
+        status = "interrupted"
+        rec.trim_to_whole_ticks(len(ids))
+    wall = time.perf_counter() - wall0
+    if progress is not None and status == "completed":
+        progress(n_ticks)
+    return SimResult(rec, wall, len(rec.rows) // len(ids) * dt_us * 1e-6,
+                     sum(p.steps for p in plants.values()),
+                     sum(p.saturated_steps for p in plants.values()),
+                     bus.channel.counts(), {"inbox_drops": bus.drops(), "processes": 1,
+                                            **vehicle_records(fcs)},
+                     bus.channel, status)
+
+
+def _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every) -> None:
+    """Tick k for every vehicle (see the module docstring for the order)."""
     add, add_estimates, take, send = rec.add, rec.add_estimates, bus.take, bus.send
     for k in range(n_ticks):
         t_s = k * dt_us * 1e-6
@@ -73,20 +93,13 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
         for i, plant, _, fc in nodes:
             # the plant process's order: failsafes, the guard, then the references
             fc.state.check(t_s)
-            fc.accept(setpoints[i], t_s)
+            reason = fc.accept(setpoints[i], t_s)
+            if reason is not None:
+                fc.drops[reason] = fc.drops.get(reason, 0) + 1
             u, r, motors_on = fc.references()
             meas[i] = quantize_measurement(plant.advance(Setpoint(plant.t_us, u, r), motors_on))
         if progress is not None and k % every == 0:
             progress(k)
-    wall = time.perf_counter() - wall0
-    if progress is not None:
-        progress(n_ticks)
-    return SimResult(rec, wall, n_ticks * dt_us * 1e-6,
-                     sum(p.steps for p in plants.values()),
-                     sum(p.saturated_steps for p in plants.values()),
-                     bus.channel.counts(), {"inbox_drops": bus.drops(), "processes": 1,
-                                            **vehicle_records(fcs)},
-                     bus.channel)
 
 
 def vehicle_records(fcs: dict) -> dict:
@@ -98,6 +111,7 @@ def vehicle_records(fcs: dict) -> dict:
                             if e.kind == "failsafe"],
         "param_changes": [dict(c._asdict(), vehicle=i) for i, fc in fcs.items()
                           for c in fc.params.changes],
-        "mavlink_drops": {str(i): {} for i in fcs},
+        "mavlink_drops": {str(i): {"setpoint_guard": fc.drops} if fc.drops else {}
+                          for i, fc in fcs.items()},
         "refused_commands": 0,
     }

@@ -49,6 +49,23 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     signing = scn.mavlink.signing
     run_children(scenario_file, run_dir, mode, ids, timeout,
                  throwaway_keys=signing.enabled and signing.generate)
+    return collect(loaded, mode, run_dir, "completed")
+
+
+def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str) -> SimResult:
+    """Merge what the processes wrote (all of it, or what they had when stopped: on
+    SIGTERM every node writes its rows so far) into a SimResult."""
+    scn = loaded.scenario
+    ids = sorted(v.id for v in scn.vehicles)
+    dt_us = round(1e6 / scn.run.control_rate_hz)
+    try:
+        return _collect(run_dir, mode, ids, dt_us, status)
+    finally:
+        for name in ("raw", "ready", "keys"):   # made by this run; keys are throwaway
+            shutil.rmtree(run_dir / name, ignore_errors=True)
+
+
+def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str) -> SimResult:
     rec, stats = merge_rows(run_dir, ids, dt_us)
     router = json.loads((run_dir / "raw" / "router.json").read_text())
     loops = [stats[f"{role}-{i}"]["loop"] or {} for role in ("plant", "autopilot") for i in ids]
@@ -61,21 +78,21 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
         "inbox_drops": _sum_counters(stats[f"autopilot-{i}"]["inbox_dropped"] for i in ids),
         "router_rejected": router["rejected"],
     }
-    if mode == "realtime":
+    if mode == "realtime" and status == "completed":
         plant_loops = [stats[f"plant-{i}"]["loop"] for i in ids]
         extra["pace"] = max(l["wall_s"] / l["sim_s"] for l in plant_loops)
         extra["delivery_lateness_p99_ms"] = router["delivery_lateness_p99_ms"]
     extra.update(vehicle_records(stats, ids))
     counts = {k: router[k] for k in ("messages_submitted", "messages_delivered",
                                      "messages_dropped", "messages_in_flight")}
-    if mode == "lockstep":
+    if mode == "lockstep" and status == "completed":
         # clock datagrams dropped as malformed / not a vehicle's READY / not for this vehicle
         extra["clock_rejected"] = _sum_counters(
             [router["clock_rejected"]] + [stats[f"autopilot-{i}"]["clock"]["rejected"] for i in ids])
         extra["autopilot_time_split_s"] = {
             i: {k: stats[f"autopilot-{i}"]["loop"][k]
                 for k in ("release_s", "measurement_s", "compute_s", "wall_s")} for i in ids}
-    if mode == "lockstep":
+    if mode == "lockstep" and rec.rows:
         per_tick = {name: 1e6 * (st["loop"] or {}).get("loop_cpu_s", 0.0) / len(rec.rows) * len(ids)
                     for name, st in stats.items()}
         per_tick["router"] = 1e6 * (router.get("loop_cpu_s") or 0.0) / len(rec.rows) * len(ids)
@@ -83,13 +100,10 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     extra["cpu_s"] = {name: round(st["cpu"]["user_s"] + st["cpu"]["sys_s"], 3)
                       for name, st in sorted(stats.items())}
     extra["cpu_s"]["router"] = round(router["cpu"]["user_s"] + router["cpu"]["sys_s"], 3)
-    shutil.rmtree(run_dir / "raw", ignore_errors=True)
-    shutil.rmtree(run_dir / "ready", ignore_errors=True)
-    shutil.rmtree(run_dir / "keys", ignore_errors=True)   # throwaway signing keys: made by this run
-    return SimResult(rec, max(walls), len(rec.rows) / len(ids) * dt_us * 1e-6,
+    return SimResult(rec, max((w or 0.0) for w in walls), len(rec.rows) / len(ids) * dt_us * 1e-6,
                      sum(stats[f"plant-{i}"]["steps"] for i in ids),
                      sum(stats[f"plant-{i}"]["saturated_steps"] for i in ids),
-                     counts, extra)
+                     counts, extra, status=status)
 
 
 def vehicle_records(stats: dict, ids) -> dict:

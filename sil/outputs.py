@@ -1,22 +1,28 @@
-"""A run directory (DESIGN.md section 7): written whole or not at all.
+"""A run directory (DESIGN.md section 7): written at ``--out`` as the run goes, and
+readable however the run ends.
 
-Everything goes into ``<out>.partial-<pid>`` first and is renamed to ``<out>`` at
-the end, so a failed or interrupted run leaves no half-written directory behind.
+``prepare_out_dir`` checks ``--out`` before anything runs and marks the directory as
+a run's (``.cpf-run``): ``--overwrite`` replaces only a directory a previous run made,
+never the current directory, one of its parents, the home directory or ``/``. The
+run writes into it directly, so an interrupted or failed run (or one whose harness was
+killed) leaves what it recorded; metrics.json says how it ended (``status``).
 """
 from __future__ import annotations
 
 import json
 import os
 import shutil
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from autopilot.build import centre_path, lanes
 from runtime.config import LoadedScenario
+from runtime.errors import ConfigError
 from sil.metrics import compute_metrics, derived_series
 from sil.record import COLUMNS
+
+MARKER = ".cpf-run"
 
 
 def default_out_dir(loaded: LoadedScenario, root: Path = Path("runs")) -> Path:
@@ -29,24 +35,42 @@ def default_out_dir(loaded: LoadedScenario, root: Path = Path("runs")) -> Path:
     return out
 
 
-@contextmanager
-def staged_dir(out: Path, overwrite: bool):
-    """Yield a temporary directory that becomes ``out`` only if the block succeeds."""
-    out = Path(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise FileExistsError(f"output directory {out} exists and is not empty "
+def _protected(path: Path) -> str | None:
+    """Why ``path`` may never be replaced, or None."""
+    cwd, home = Path.cwd().resolve(), Path.home().resolve()
+    if path == cwd or path in cwd.parents:
+        return "it is the current directory or one of its parents"
+    if path == home or path == Path(path.anchor):
+        return "it is the home directory or the file-system root"
+    return None
+
+
+def prepare_out_dir(out: Path, overwrite: bool) -> Path:
+    """Make ``out`` ready for a run, or raise ConfigError (exit 2) with nothing touched."""
+    path = Path(out).expanduser().resolve()
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a directory")
+    if path.is_dir() and any(path.iterdir()):
+        if not overwrite:
+            raise ConfigError(f"--out {out}: directory exists and is not empty "
                               "(choose another --out or pass --overwrite)")
-    tmp = out.with_name(f"{out.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+        why = _protected(path)
+        if why is not None:
+            raise ConfigError(f"--out {out} --overwrite: refused, {why}")
+        if not (path / MARKER).is_file():
+            raise ConfigError(f"--out {out} --overwrite: refused, it was not made by 'cpf run' "
+                              f"(no {MARKER} in it): nothing was deleted")
+        shutil.rmtree(path)
     try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
+        path.mkdir(parents=True, exist_ok=True)
+        (path / MARKER).write_text(f"made by cpf run, pid {os.getpid()}\n")
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot create the run directory ({exc.strerror})") from None
+    return path
+
+
+def write_status(out: Path, metrics: dict) -> None:
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
 
 
 def by_vehicle(cols: dict[str, np.ndarray], ids) -> dict[str, np.ndarray]:
@@ -98,7 +122,7 @@ def plot_series(loaded: LoadedScenario, v, derived) -> dict:
 def write_run(out: Path, loaded: LoadedScenario, recorder, metrics, v, derived,
               plots: bool = True) -> None:
     recorder.write_csv(out / "timeseries.csv")
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    write_status(out, metrics)
     if plots:
         from sil.plots import plot_run
         plot_run(out / "plots", plot_series(loaded, v, derived))

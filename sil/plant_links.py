@@ -1,11 +1,13 @@
 """The flight controller's two MAVLink links and their defences (DESIGN.md section 3).
 
-- ``companion``: the CPF autopilot. Accepted only from its system id (= vehicle id)
-  and MAV_COMP_ID_ONBOARD_COMPUTER, and from the address the link was set up with
-  (unless MAVLink 2 signing is on: then the signature is the identity).
+- ``companion``: the CPF autopilot. Accepted only as one MAVLink 2 frame per datagram
+  from its system id (= vehicle id) and MAV_COMP_ID_ONBOARD_COMPUTER, and from the
+  address the link was set up with (unless MAVLink 2 signing is on: then the
+  signature is the identity).
 - ``gcs``: a ground station, reached at ``endpoints.gcs``; this end sends from its
   own socket and listens there for replies (as QGroundControl and MAVProxy expect).
-  Only system id 255 is accepted here; setpoints never are.
+  Only system id 255 from the configured GCS address (unless signed) is accepted
+  here; setpoints never are.
 
 Every datagram dropped is counted per link and reason (``drops``); nothing from a
 dropped datagram reaches the vehicle. With signing on, the signature is verified
@@ -18,13 +20,12 @@ from collections import Counter
 
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MavlinkReceiver
 from comms.mavlink_signing import Signer, Verifier
-from comms.mavlink_udp import UdpEndpoint
+from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.mavlink_vehicle import VEHICLE_REQUESTS, VehicleCodec, crc_extra_of
 from runtime.signals import Setpoint
 
 GCS_SYSTEM = 255
 _SETPOINT_ID = 84   # SET_POSITION_TARGET_LOCAL_NED
-_HEARTBEAT_ID = 0
 
 
 class FcLink:
@@ -33,7 +34,7 @@ class FcLink:
                  verifier: Verifier | None = None):
         self.name, self.vid = name, vehicle_id
         self.endpoint, self.codec = endpoint, codec
-        self.fixed_peer = fixed_peer if verifier is None else None
+        self.fixed_peer = resolved(fixed_peer) if verifier is None and fixed_peer else None
         self.signer, self.verifier = signer, verifier
         companion = name == "companion"
         self.receiver = MavlinkReceiver(expected_system=vehicle_id if companion else GCS_SYSTEM,
@@ -80,12 +81,17 @@ class FcLink:
                 return f"signing_{reason}"
         elif self.fixed_peer is not None and address != self.fixed_peer:
             return "wrong_address"
-        if len(d) >= 12 and d[0] == 0xFD:
-            msg_id = d[7] | d[8] << 8 | d[9] << 16
-            if msg_id == _SETPOINT_ID and (self.name != "companion" or d[6] != AUTOPILOT_COMPONENT):
-                return "setpoint_from_non_companion"
-            if msg_id == _HEARTBEAT_ID and self.name == "companion" and d[6] != AUTOPILOT_COMPONENT:
+        one_v2 = len(d) >= 12 and d[0] == 0xFD and \
+            len(d) == 12 + d[1] + (13 if d[2] & 1 else 0)
+        if self.name == "companion":
+            # our companion sends one MAVLink 2 frame per datagram: the header checked
+            # here is then the only one (no second frame or MAVLink 1 frame slips past)
+            if not one_v2:
+                return "not_one_mavlink2_frame"
+            if d[6] != AUTOPILOT_COMPONENT:
                 return "wrong_component"
+        elif one_v2 and (d[7] | d[8] << 8 | d[9] << 16) == _SETPOINT_ID:
+            return "setpoint_from_non_companion"
         return None
 
     def counters(self) -> dict:

@@ -32,7 +32,7 @@ from runtime.clock import FixedRateLoop
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
 from runtime.node_io import Stalled, cpu_times, write_rows
-from runtime.process import mark_ready
+from runtime.process import Stopped, mark_ready
 from runtime.signals import Setpoint
 from sil.ardupilot_face import TIMEOUT_TEXT, ArdupilotFace
 from sil.build import flight_controller, plant_node
@@ -81,11 +81,13 @@ class PlantProcess:
             self.links["gcs"] = FcLink(
                 "gcs", vehicle_id,
                 UdpEndpoint(scn.endpoints.plant_host, 0, *gcs, tap=self.tlog, tap_clock=sim_us),
-                VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), **signing.get("gcs", {}))
+                VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=gcs,
+                **signing.get("gcs", {}))
         rates = {"companion": StreamRates({"HEARTBEAT": 1.0} if stock else {}),
                  "gcs": StreamRates({msg: self.fc.params.get(p) for p, msg in TELEMETRY_PARAMS.items()})}
         self.server = VehicleServer(self.fc, {n: link.codec for n, link in self.links.items()},
-                                    {n: rates[n] for n in self.links}, on_params=self.apply_params)
+                                    {n: rates[n] for n in self.links}, on_params=self.apply_params,
+                                    wall=time.monotonic)
         self.server.gate = self.face
         self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m,
                                         self.boot_us if stock else None)
@@ -99,7 +101,6 @@ class PlantProcess:
         self.last_forward = 0.0
         self.loaded_bring_up_s = scn.ardupilot.bring_up_timeout_s
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
-        self.setpoint_drops: dict[str, int] = {}
 
     # ---- wiring to the flight controller -------------------------------------------
 
@@ -120,6 +121,8 @@ class PlantProcess:
         companion's only), heartbeats noted."""
         setpoints, messages = link.receive(timeout_s)
         now = self.now_s()
+        if self.server.mission.expire(time.monotonic()) is not None:   # a silent upload
+            link.drops["mission_upload_timeout"] += 1
         if link.companion_heartbeats:
             self.fc.state.on_companion_heartbeat(now)
             link.companion_heartbeats = 0
@@ -147,7 +150,7 @@ class PlantProcess:
             sp = face.target(sp, self.node.t_us, self.fc.params.get("WP_SPEED"))
         reason = self.fc.accept(sp, self.now_s())
         if reason is not None:
-            self.setpoint_drops[reason] = self.setpoint_drops.get(reason, 0) + 1
+            self.fc.drops[reason] = self.fc.drops.get(reason, 0) + 1
         elif face is not None:
             face.on_target(self.now_s())
 
@@ -195,6 +198,9 @@ class PlantProcess:
         m = self.node.measurement()
         self.last_packet = codec.encode_measurement(m)
         link.send(self.last_packet)
+        rates = self.server.rates["companion"]
+        if rates.rates:   # streams the companion asked for (SET_MESSAGE_INTERVAL)
+            names += rates.due(time.monotonic())
         if k % self.hb_every == 0:
             names.append("HEARTBEAT")
         if k % self.tel_every == 0:
@@ -325,7 +331,7 @@ class PlantProcess:
         stats = {"saturated_steps": self.node.saturated_steps, "steps": self.node.steps,
                  "counts": self.counts, "loop": loop_stats,
                  "links": {n: link.counters() for n, link in self.links.items()},
-                 "setpoint_drops": self.setpoint_drops,
+                 "setpoint_drops": self.fc.drops,
                  "events": [e._asdict() for e in fc.state.events],
                  "param_changes": [c._asdict() for c in fc.params.changes],
                  "refused_commands": self.server.refused_commands}
@@ -345,6 +351,9 @@ def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
         mark_ready(run_dir, f"plant-{vehicle_id}")
         loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish(loop_stats)
+    except Stopped:
+        proc.finish(None)   # what was recorded so far, for the harness to keep
+        raise
     finally:
         proc.close()
     return 0

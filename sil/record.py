@@ -29,6 +29,14 @@ class Recorder:
     def add(self, t_s: float, vehicle: int, truth, telemetry) -> None:
         self.rows.append((t_s, vehicle, *truth, *telemetry))
 
+    def trim_to_whole_ticks(self, n_vehicles: int) -> None:
+        """Drop the rows of a tick not every vehicle finished (a run stopped mid-tick)."""
+        whole = len(self.rows) - len(self.rows) % n_vehicles
+        if whole < len(self.rows):
+            last_t = self.rows[whole][0] if whole < len(self.rows) else None
+            del self.rows[whole:]
+            self.estimates = [e for e in self.estimates if e[0] != last_t]
+
     def add_estimates(self, t_s: float, vehicle: int, blocks) -> None:
         for nb, own, other in blocks:
             self.estimates.append((t_s, vehicle, nb, own, other))

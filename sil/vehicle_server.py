@@ -13,15 +13,17 @@ import math
 
 from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
                                    CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
-                                   CMD_SET_MESSAGE_INTERVAL, MISSION_TYPE_MISSION,
+                                   CMD_SET_MESSAGE_INTERVAL, MISSION_FRAMES,
+                                   MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
                                    MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
                                    Command, FtpRequest, MissionRequest, NamedValue, ParamRequest,
                                    StreamRequest, VehicleCodec)
 from sil.firmware.mission import MissionStore
 from sil.firmware.state import Mode
-from sil.firmware.streams import StreamRates
+from sil.firmware.streams import MAX_RATE_HZ, StreamRates
 from sil.flight_controller import TELEMETRY_PARAMS, FlightController
 
+MAX_NAMES = 16          # distinct NAMED_VALUE_FLOAT names kept for forwarding
 _SEVERITY = {"failsafe": "critical", "refused": "warning", "failsafe_cleared": "notice"}
 
 
@@ -29,9 +31,12 @@ class VehicleServer:
     """Answers requests; ``packets`` gathers what to send, per link, until taken."""
 
     def __init__(self, fc: FlightController, codecs: dict[str, VehicleCodec],
-                 rates: dict[str, StreamRates], on_params=None):
+                 rates: dict[str, StreamRates], on_params=None, wall=None):
+        """``wall()``: the wall clock [s], for the mission protocol's timeout (sim time
+        stands still before a run starts, while a companion uploads)."""
         self.fc, self.codecs, self.rates = fc, codecs, rates
         self.mission = MissionStore()
+        self.wall = wall if wall is not None else (lambda: 0.0)
         self.on_params = on_params          # called after an accepted PARAM_SET
         self.gate = None                    # an ArduPilot face (sil/ardupilot_face.py): refusals
         self.out: dict[str, list[bytes]] = {name: [] for name in codecs}
@@ -71,11 +76,12 @@ class VehicleServer:
         elif isinstance(request, FtpRequest):
             self.out[link].append(self.codecs[link].ftp_nak(request, source))
         elif isinstance(request, NamedValue):
-            if link == "companion" and math.isfinite(request.value):
+            if link == "companion" and "gcs" in self.codecs and math.isfinite(request.value) \
+                    and (request.name in self.named_values or len(self.named_values) < MAX_NAMES):
                 self.named_values[request.name] = request    # the newest, for a GCS
         elif isinstance(request, StreamRequest):
             for name in request.names:
-                self.rates[link].set_rate(name, min(request.rate_hz, 50.0))
+                self.rates[link].set_rate(name, min(request.rate_hz, MAX_RATE_HZ))
 
     def _ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
         codec = self.codecs[link]
@@ -103,7 +109,7 @@ class VehicleServer:
                 return self._ack(link, cmd.command, "denied", source,
                                  f"Interval: message {p[0]:g} not streamed")
             hz = 0.0 if p[1] == -1 else (-1.0 if p[1] == 0 else 1e6 / p[1])   # [us] -> [Hz]
-            if hz > 50.0:
+            if hz > MAX_RATE_HZ:
                 return self._ack(link, cmd.command, "denied", source, "Interval: faster than 50 Hz")
             self.rates[link].set_rate(name, hz)
             return self._ack(link, cmd.command, "accepted", source)
@@ -155,9 +161,8 @@ class VehicleServer:
                 self.out[link].append(self._param_value(codec, req.name))
             return
         self.fc.apply_params()
-        if req.name in TELEMETRY_PARAMS:
-            for rates in self.rates.values() if link == "gcs" else ():
-                rates.set_default(TELEMETRY_PARAMS[req.name], result.value)
+        if req.name in TELEMETRY_PARAMS and "gcs" in self.rates:   # the GCS link's defaults
+            self.rates["gcs"].set_default(TELEMETRY_PARAMS[req.name], result.value)
         if self.on_params is not None:
             self.on_params()
         for name in self.codecs:   # every link sees the new value (as ArduPilot does)
@@ -184,14 +189,20 @@ class VehicleServer:
                 self.out[link].append(codec.mission_item(req.seq, len(store.items), *item,
                                                          target=source, legacy=req.legacy))
         elif req.kind == "count":
-            self._mission_reply(link, store.begin_upload(req.count, link, t_s), source)
+            self._mission_reply(link, store.begin_upload(req.count, link, self.wall()), source)
         elif req.kind == "upload_item":
             frame, command, x, y, z = req.item
-            if not (math.isfinite(z) and abs(x) <= 900_000_000 and abs(y) <= 1_800_000_000):
-                self.out[link].append(codec.mission_ack("error", source))
-                store.expire(math.inf)
+            if not store.uploading(link):
                 return
-            reply = store.upload_item(req.seq, (int(x), int(y), float(z)), link, t_s)
+            if frame not in MISSION_FRAMES or command != MISSION_ITEM_WAYPOINT:
+                store.abort(link)
+                self.out[link].append(codec.mission_ack("unsupported", source))
+                return self.say(link, "warning", "Mission: only waypoints in a global frame")
+            if not (math.isfinite(z) and abs(x) <= 900_000_000 and abs(y) <= 1_800_000_000):
+                store.abort(link)
+                self.out[link].append(codec.mission_ack("error", source))
+                return None
+            reply = store.upload_item(req.seq, (int(x), int(y), float(z)), link, self.wall())
             if reply is not None:
                 self._mission_reply(link, reply, source)
         elif req.kind == "clear":

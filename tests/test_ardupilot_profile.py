@@ -73,7 +73,7 @@ def test_operator_handover_and_stale_state(tmp_path):
          "--set", "ardupilot.face_wp_speed_mps=1.5"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        pids = _pids(out.with_name(f"{out.name}.partial-{proc.pid}"))
+        pids = _pids(out)
         for vid in (1, 2, 3):
             gcs.recv(lambda m, v=vid: _is("HEARTBEAT", v)(m) and m.custom_mode == GUIDED, 60)
         gcs.recv(lambda m: _is("VFR_HUD", 2)(m) and m.airspeed > 0.5, 30)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -11,7 +12,7 @@ from conftest import PAPER, ROOT
 from runtime.cli import main
 
 EXPECTED = {"metrics.json", "timeseries.csv", "scenario.resolved.toml", "plots", "router.jsonl",
-            "estimates.csv"}
+            "estimates.csv", ".cpf-run"}
 REQUIRED_METRICS = {
     "sim_time_s", "wall_time_s", "realtime_factor", "seed", "mode",
     "formation_error_rms_m", "formation_error_final_m", "pf_error_final_m",
@@ -64,6 +65,7 @@ BAD_INPUTS = [
     (["--set", "run.seed=\"one\""], "run.seed"),
     (["--set", "nonsense"], "dotted.key=value"),
     (["--duration", "-5"], "run.duration_s"),
+    (["--duration", "0.01"], "shorter than one control period"),
 ]
 
 
@@ -88,3 +90,66 @@ def test_bad_scenario_file(tmp_path, capsys, content, named):
     assert main(["run", str(path), "--out", str(tmp_path / "run")]) == 2
     assert named in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def _run(out, *extra):
+    return main(["run", str(PAPER / "strategy2-event.toml"), "--out", str(out), "--mode",
+                 "inprocess", "--duration", "1", "--quiet", "--no-plots", *extra])
+
+
+def test_overwrite_replaces_only_a_run_directory(tmp_path, capsys):
+    thesis = tmp_path / "thesis"
+    thesis.mkdir()
+    (thesis / "thesis.tex").write_text("years of work")
+    assert _run(thesis, "--overwrite") == 2
+    assert "not made by 'cpf run'" in capsys.readouterr().err
+    assert (thesis / "thesis.tex").read_text() == "years of work"
+    run = tmp_path / "run"
+    assert _run(run) == 0 and _run(run, "--overwrite") == 0      # a run's own: replaced
+    assert json.loads((run / "metrics.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.parametrize("where", [".", "..", "~", "/"])
+def test_overwrite_never_touches_the_current_home_or_root_directory(tmp_path, monkeypatch,
+                                                                    capsys, where):
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    (work / ".cpf-run").write_text("forged marker")     # even a marker does not make it a run's
+    (work / "keep.txt").write_text("keep")
+    (tmp_path / "a" / ".cpf-run").write_text("forged marker")
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("HOME", str(work))
+    assert _run(where, "--overwrite") == 2
+    assert "refused" in capsys.readouterr().err
+    assert (work / "keep.txt").read_text() == "keep"
+
+
+def test_bad_out_paths_exit_2_with_a_message(tmp_path, capsys):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    assert _run(a_file) == 2 and "is a file" in capsys.readouterr().err
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if os.geteuid() != 0:                               # root may write anywhere
+        assert _run(locked / "run") == 2 and "cannot create" in capsys.readouterr().err
+    assert a_file.read_text() == "x"
+
+
+def test_an_interrupted_inprocess_run_keeps_what_it_recorded(tmp_path, monkeypatch):
+    import sil.inprocess as inprocess
+    calls = {"n": 0}
+    real = inprocess.quantize_measurement
+
+    def interrupt_at_tick_25(m):
+        calls["n"] += 1
+        if calls["n"] == 3 * 25 + 3:
+            raise KeyboardInterrupt
+        return real(m)
+    monkeypatch.setattr(inprocess, "quantize_measurement", interrupt_at_tick_25)
+    out = tmp_path / "run"
+    assert main(["run", str(PAPER / "strategy2-event.toml"), "--out", str(out), "--mode",
+                 "inprocess", "--duration", "10", "--quiet"]) == 130
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted" and 2.0 <= metrics["sim_time_s"] <= 2.6
+    assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 3 * round(
+        metrics["sim_time_s"] * 10)

@@ -96,13 +96,14 @@ def test_mavproxy_watches_commands_and_tunes_the_fleet(tmp_path):
         n = int(gcs.expect(r"Requesting (\d+) waypoints", 15).group(1))
         assert n > 10
         gcs.expect(rf"Saved {n} waypoints", 20)
+        time.sleep(2.0)                              # MAVProxy lists the items after saving them
         gcs.send("mode HOLD")
         gcs.expect(r"DO_SET_MODE: ACCEPTED", 10)
-        gcs.expect(r"HOLD>", 10)
+        gcs.expect(r"Mode HOLD|HOLD>", 15)        # the heartbeat's new mode, by its Rover name
         time.sleep(6.0)
         gcs.send("mode GUIDED")
         gcs.expect(r"DO_SET_MODE: ACCEPTED", 10)
-        gcs.expect(r"GUIDED>", 10)
+        gcs.expect(r"Mode GUIDED|GUIDED>", 15)
         gcs.send("disarm")
         gcs.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", 10)
         gcs.expect(r"(^|> )DISARMED", 10)

@@ -160,7 +160,7 @@ def _start_harness(tmp_path, duration="3000"):
                              "--mode", "lockstep", "--out", str(out), "--port-base", "auto",
                              "--duration", duration, "--quiet", "--no-plots"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    partial = out.with_name(f"{out.name}.partial-{proc.pid}")
+    partial = out   # the run writes there directly
     deadline = time.monotonic() + 60
     while not (partial / "ready").exists() or len(list((partial / "ready").iterdir())) < 7:
         assert proc.poll() is None, proc.communicate()
@@ -199,19 +199,27 @@ def test_killing_a_child_stops_the_rest_and_names_it(tmp_path):
     assert proc.returncode == 1
     assert "plant-2" in err and "SIGKILL" in err
     assert _wait_gone(pids.values()) == []
-    assert not out.exists() and not list(tmp_path.glob("run.partial-*"))
+    metrics = json.loads((out / "metrics.json").read_text())      # the ending is recorded
+    assert metrics["status"].startswith("failed: plant-2 stopped (killed by signal SIGKILL)")
+    assert (out / "logs" / "plant-2.log").exists() and not (out / "raw").exists()
 
 
 def test_ctrl_c_stops_every_process(tmp_path):
     proc, out, pids = _start_harness(tmp_path)
     try:
+        time.sleep(2.0)                       # issue 10: Ctrl-C 2 s into a lockstep run
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
     assert proc.returncode == 130 and "interrupted" in err
     assert _wait_gone(pids.values()) == []
-    assert not out.exists()
+    metrics = json.loads((out / "metrics.json").read_text())      # what was recorded is kept
+    assert metrics["status"] == "interrupted" and metrics["sim_time_s"] > 0
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert len(rows) > 1 and len(rows) == 1 + 3 * round(metrics["sim_time_s"] * 10)
+    assert {"router.log", "plant-1.log", "autopilot-3.log"} <= {p.name for p in (out / "logs").iterdir()}
+    assert (out / "mavlink" / "vehicle-1.tlog").stat().st_size > 0
 
 
 def test_harness_death_takes_children_with_it(tmp_path):
@@ -309,4 +317,6 @@ def test_a_taken_port_is_reported_not_stolen(tmp_path, capsys):
         blocker.close()
     err = capsys.readouterr().err
     assert code == 1 and "plant-2" in err and str(base + 20) in err
-    assert not (tmp_path / "run").exists()
+    status = json.loads((tmp_path / "run" / "metrics.json").read_text())["status"]
+    assert status.startswith("failed: plant-2 stopped") and "in use" in \
+        (tmp_path / "run" / "logs" / "plant-2.log").read_text()

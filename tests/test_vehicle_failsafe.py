@@ -208,7 +208,7 @@ def test_replayed_signed_setpoints_change_nothing(tmp_path):
     base = free_port_base([1, 2, 3])
     args = ["--duration", "30", "--seed", "1", "--quiet", "--no-plots"]
     out = tmp_path / "lock"
-    tlog = out.with_name(f"{out.name}.partial-{os.getpid()}") / "mavlink" / "fc-2.tlog"
+    tlog = out / "mavlink" / "fc-2.tlog"
     stop, replayed = threading.Event(), [0]
 
     def replay():

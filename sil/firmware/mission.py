@@ -1,7 +1,7 @@
 """The vehicle's stored mission and the MAVLink mission protocol's two directions,
 as state only (the plant process sends and receives the messages).
 
-Items are (lat_e7, lon_e7, alt_m) waypoints; item 0 is home, as ArduPilot stores it.
+Items are (lat_e7, lon_e7, alt_m) waypoints, in the order they were uploaded.
 Upload (a companion or a GCS sends MISSION_COUNT, the vehicle asks for every item in
 order, then acknowledges): one upload at a time; an item out of order is asked for
 again; an upload silent for ``timeout_s`` is abandoned and the old mission kept.
@@ -34,7 +34,6 @@ class MissionStore:
         self.items: list[Item] = []
         self.timeout_s = timeout_s
         self._upload: _Upload | None = None
-        self.uploads = 0
 
     def begin_upload(self, count: int, source: str, t_s: float) -> Reply:
         if not 0 <= count <= MAX_ITEMS:
@@ -55,7 +54,6 @@ class MissionStore:
         items = up.items + (item,)
         if len(items) == up.count:
             self.items, self._upload = list(items), None
-            self.uploads += 1
             return Reply("ack", result="accepted")
         self._upload = up._replace(items=items, last_s=t_s)
         return Reply("request", len(items))
@@ -67,6 +65,14 @@ class MissionStore:
             self._upload = None
             return up.source
         return None
+
+    def uploading(self, source: str) -> bool:
+        return self._upload is not None and self._upload.source == source
+
+    def abort(self, source: str) -> None:
+        """Give up ``source``'s upload (a bad item); the stored mission stays."""
+        if self.uploading(source):
+            self._upload = None
 
     def clear(self) -> None:
         self.items, self._upload = [], None

@@ -23,10 +23,11 @@ import math
 import struct
 from typing import NamedTuple, Sequence
 
+from sil.firmware.state import status_text as _text
+
 KINDS = ("REAL32", "INT32")
 NAME_MAX = 16            # MAVLink param_id length [chars]
 _NAME_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
-_TEXT_MAX = 50
 
 
 class ParamSpec(NamedTuple):
@@ -59,11 +60,6 @@ def float32(x: float) -> float:
         return struct.unpack("<f", struct.pack("<f", x))[0]
     except OverflowError:
         return math.copysign(math.inf, x)
-
-
-def _text(s: str) -> str:
-    """Clip to a STATUSTEXT: printable ASCII, at most 50 chars."""
-    return "".join(c if " " <= c <= "~" else "?" for c in s)[:_TEXT_MAX]
 
 
 def _is_whole(x: float) -> bool:

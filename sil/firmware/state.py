@@ -82,14 +82,14 @@ class FailsafeConfig:
             raise ValueError(f"action = {self.action!r}: must be one of {ACTIONS}")
 
 
+def status_text(s: str) -> str:
+    """Clip to a STATUSTEXT: printable ASCII, at most 50 chars (also used by params)."""
+    return "".join(c if " " <= c <= "~" else "?" for c in s)[:_TEXT_MAX]
+
+
 def _seconds(x: float) -> str:
     """A duration for a text: one decimal ("1.0") unless that would hide digits ("0.05")."""
     return f"{x:.1f}" if round(x, 1) == x else f"{x:g}"
-
-
-def _text(s: str) -> str:
-    """Clip to a STATUSTEXT: printable ASCII, at most 50 chars."""
-    return "".join(c if " " <= c <= "~" else "?" for c in s)[:_TEXT_MAX]
 
 
 class VehicleState:
@@ -110,7 +110,7 @@ class VehicleState:
         self.cfg = cfg
 
     def _log(self, t_s: float, kind: str, text: str, cause: str = "") -> Event:
-        event = Event(t_s, kind, _text(text), cause)
+        event = Event(t_s, kind, status_text(text), cause)
         self.events.append(event)
         return event
 

@@ -15,6 +15,7 @@ from collections import Counter
 
 from autopilot import ardupilot, companion
 from autopilot.build import autopilot_node
+from autopilot.plausibility import AHEAD_TICKS, measurement_drop_reason
 from comms import lockstep_clock
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
@@ -77,7 +78,7 @@ class AutopilotProcess:
         self.bus = VehicleLink(scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
                                connect_timeout_s=CONNECT_S)
         others = [v.id for v in scn.vehicles if v.id != vehicle_id]
-        self.filter = InboxFilter(vehicle_id, others)
+        self.filter = InboxFilter(vehicle_id, others, self.node.cfg.gamma0, scn.max_gamma_rate_mps())
         self.rows: list[tuple] = []
         self.estimates: list[tuple] = []
         self.arrived: list[GammaMessage | None] = []  # rx payloads not yet taken (None: dropped)
@@ -86,11 +87,18 @@ class AutopilotProcess:
         self.clock_rejected: Counter[str] = Counter()
         self.fences = 0                               # lockstep fences put on Zenoh
         self.measurements: dict[int, Measurement] = {}
+        self.last_used: Measurement | None = None     # the measurement the last tick used
+        self.last_used_wall = 0.0
+        self.measurement_drops: dict[str, int] = {}   # autopilot/plausibility.py reasons
         self.last_setpoint = b""
         self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0}
 
     def drain_bus(self, timeout_s: float) -> bool:
         payloads = self.bus.receive(timeout_s)
+        # lockstep: every vehicle is within a tick of this one, so its clock is shared;
+        # in real time each autopilot counts from its own start: no future-stamp check
+        tick = self.node.tick
+        now = None if self.clock is None else ((tick + 1) if tick is not None else 0) * self.dt_us * 1e-6
         for payload in payloads:
             msg = None
             try:
@@ -100,7 +108,7 @@ class AutopilotProcess:
             if msg is not None and msg.kind not in (STATE, ACK):
                 self.filter.dropped["unexpected_kind"] += 1
                 msg = None
-            self.arrived.append(msg if msg is not None and self.filter.accept(msg) else None)
+            self.arrived.append(msg if msg is not None and self.filter.accept(msg, now) else None)
         return bool(payloads)
 
     def drain_clock(self, timeout_s: float, k: int) -> bool:
@@ -131,14 +139,26 @@ class AutopilotProcess:
 
     def drain_mavlink(self, timeout_s: float) -> bool:
         signals = self.port.signals(timeout_s)
+        last = self.last_used
+        max_tick = (-1 if last is None else last.t_us // self.dt_us) + 1 + AHEAD_TICKS
+        if self.clock is None and last is not None:   # real time: ticks pass on the wall clock
+            max_tick += int((time.monotonic() - self.last_used_wall) / (self.dt_us * 1e-6))
         for s in signals:
             if isinstance(s, Measurement):
-                self.measurements[s.t_us // self.dt_us] = s
+                tick = s.t_us // self.dt_us
+                if tick in self.measurements:
+                    continue          # the same measurement again (a re-send)
+                why = measurement_drop_reason(s, self.dt_us, last, max_tick)
+                if why is None:
+                    self.measurements[tick] = s
+                else:
+                    self.measurement_drops[why] = self.measurement_drops.get(why, 0) + 1
         return bool(signals)
 
     def tick(self, k: int, meas: Measurement, inbox: list[GammaMessage], command: bool = True) -> None:
         """One control tick; ``command`` False (a stock vehicle handed over to a person):
         the node steps, its messages go out, no setpoint does."""
+        self.last_used, self.last_used_wall = meas, time.monotonic()
         self.port.now_us = meas.t_us
         sp, outbox, telemetry = self.node.step(meas, inbox)
         codec = self.port.codec
@@ -286,6 +306,7 @@ class AutopilotProcess:
 
     def finish(self, loop_stats: dict | None) -> None:
         stats = {"broadcasts": self.node.broadcasts, "counts": self.counts,
+                 "measurement_drops": self.measurement_drops,
                  "loop_wall_s": (loop_stats or {}).get("wall_s"),
                  "inbox_dropped": dict(self.filter.dropped), "inbox_accepted": self.filter.accepted,
                  "clock": None if self.clock is None else {**self.clock.counters,

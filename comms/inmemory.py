@@ -13,10 +13,12 @@ from comms.messages import GammaMessage, InboxFilter, encode
 
 
 class InMemoryBus:
-    def __init__(self, channel: Channel):
+    def __init__(self, channel: Channel, gamma0: dict[int, float] | None = None,
+                 max_gamma_rate: float = float("inf")):
         self.channel = channel
         ids = list(channel.recipients)
-        self.filters = {i: InboxFilter(i, [j for j in ids if j != i]) for i in ids}
+        self.filters = {i: InboxFilter(i, [j for j in ids if j != i], gamma0, max_gamma_rate)
+                        for i in ids}
         self._inbox: dict[int, list[GammaMessage]] = {i: [] for i in ids}
 
     def send(self, msg: GammaMessage) -> None:
@@ -25,7 +27,7 @@ class InMemoryBus:
 
     def release(self, t_now_us: int) -> None:
         for dst, payload in self.channel.release(t_now_us):
-            msg = self.filters[dst].accept_payload(payload)
+            msg = self.filters[dst].accept_payload(payload, t_now_us * 1e-6)
             if msg is not None:
                 self._inbox[dst].append(msg)
 

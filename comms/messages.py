@@ -78,34 +78,60 @@ def decode(payload: bytes) -> GammaMessage:
     return GammaMessage(sender, seq, t_send, gamma, kind, ack_sender, ack_seq, dst)
 
 
+SEQ_SLACK = 100            # sequence numbers a sender may skip (lost messages) ...
+SEQ_PER_S = 100.0          # ... plus this many per second since its last accepted one
+FUTURE_MARGIN_S = 2.0      # a stamp this far past the receiver's clock is from the future
+GAMMA_SLACK_M = 20.0       # gamma may move this much plus max_gamma_rate * dt between messages
+
+
 class InboxFilter:
     """Drops (and counts by reason) what a vehicle must not act on.
 
     Reasons: the DecodeError reasons, ``unknown_sender``, ``own_message``,
-    ``duplicate`` (same or older sequence number than the last accepted from that
-    sender), ``stale`` (sent before the last accepted one from that sender).
+    ``future_stamp`` (t_send beyond the receiver's clock ``now_s`` + FUTURE_MARGIN_S;
+    checked only where clocks are shared: lockstep and in-process), ``seq_jump``
+    (further ahead of the sender's last accepted sequence number than lost messages
+    explain), ``gamma_jump`` (a STATE gamma further from the sender's last accepted one,
+    or from its known gamma(0), than max_gamma_rate allows), ``duplicate`` (same or
+    older sequence number than the last accepted from that sender), ``stale`` (sent
+    before the last accepted one). A dropped message changes no state, so a forged one
+    cannot make later genuine messages look like duplicates.
     """
 
-    def __init__(self, own_id: int, known_senders: Iterable[int]):
+    def __init__(self, own_id: int, known_senders: Iterable[int],
+                 gamma0: dict[int, float] | None = None, max_gamma_rate: float = math.inf):
         self.own_id = own_id
         self.known = frozenset(known_senders)
         self.dropped: Counter[str] = Counter()
         self.accepted = 0
         self._last: dict[tuple[int, int], tuple[int, float]] = {}
+        # per sender: (seq, t_send) and (gamma, t_send) of the last accepted; all start at 0
+        self._seq = {j: (0, 0.0) for j in self.known}
+        self._gamma = {j: ((gamma0 or {}).get(j, 0.0), 0.0) for j in self.known}
+        self.max_gamma_rate = max_gamma_rate
 
-    def accept_payload(self, payload: bytes) -> GammaMessage | None:
+    def accept_payload(self, payload: bytes, now_s: float | None = None) -> GammaMessage | None:
         try:
             msg = decode(payload)
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return None
-        return msg if self.accept(msg) else None
+        return msg if self.accept(msg, now_s) else None
 
-    def accept(self, msg: GammaMessage) -> bool:
+    def accept(self, msg: GammaMessage, now_s: float | None = None) -> bool:
         if msg.sender == self.own_id:
             return self._drop("own_message")
         if msg.sender not in self.known:
             return self._drop("unknown_sender")
+        if now_s is not None and msg.t_send > now_s + FUTURE_MARGIN_S:
+            return self._drop("future_stamp")
+        seq0, t_seq = self._seq[msg.sender]
+        if msg.seq > seq0 + SEQ_SLACK + SEQ_PER_S * max(0.0, msg.t_send - t_seq):
+            return self._drop("seq_jump")
+        if msg.kind == STATE:
+            g0, t_g = self._gamma[msg.sender]
+            if abs(msg.gamma - g0) > GAMMA_SLACK_M + self.max_gamma_rate * abs(msg.t_send - t_g):
+                return self._drop("gamma_jump")
         key = (msg.sender, msg.kind)
         last = self._last.get(key)
         if last is not None:
@@ -114,6 +140,10 @@ class InboxFilter:
             if msg.t_send < last[1]:
                 return self._drop("stale")
         self._last[key] = (msg.seq, msg.t_send)
+        if msg.seq > seq0:
+            self._seq[msg.sender] = (msg.seq, msg.t_send)
+        if msg.kind == STATE:
+            self._gamma[msg.sender] = (msg.gamma, msg.t_send)
         self.accepted += 1
         return True
 

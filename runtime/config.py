@@ -373,6 +373,11 @@ class Scenario(Section):
                              f" must divide run.control_rate_hz ({self.run.control_rate_hz})")
         return self
 
+    def max_gamma_rate_mps(self) -> float:
+        """A bound on |d gamma / dt| no genuine vehicle exceeds (gamma messages beyond it
+        are dropped): Strategy II's targets reach ~3.1 x the path speed at the start."""
+        return 4.0 * self.path.speed_mps + 5.0
+
     def check_mode(self, mode: str) -> None:
         """ConfigError if a vehicle's profile cannot run in ``mode``."""
         stock = [v.id for v in self.vehicles if v.profile == "ardupilot"]

@@ -48,7 +48,8 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
         fc.state.on_companion_heartbeat(0.0)
     hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
     # ground truth for distance-dependent delays: positions when the message is sent
-    bus = InMemoryBus(channel_from_scenario(scn, lambda t_s: {i: p.truth[:2] for i, p in plants.items()}))
+    bus = InMemoryBus(channel_from_scenario(scn, lambda t_s: {i: p.truth[:2] for i, p in plants.items()}),
+                      {v.id: v.initial.gamma_m for v in scn.vehicles}, scn.max_gamma_rate_mps())
     dt_us = control_period_us(scn)
     n_ticks = round(scn.run.duration_s * 1e6 / dt_us)
     rec = Recorder()

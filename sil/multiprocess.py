@@ -117,7 +117,11 @@ def vehicle_records(stats: dict, ids) -> dict:
         changes += [dict(c, vehicle=i) for c in st["param_changes"]]
         links = {name: link["drops"] for name, link in st["links"].items()}
         links["setpoint_guard"] = st["setpoint_drops"]
-        links["companion_signing"] = stats[f"autopilot-{i}"]["link"].get("signing_drops", {})
+        autopilot = stats[f"autopilot-{i}"]
+        links["companion_signing"] = autopilot["link"].get("signing_drops", {})
+        links["autopilot_measurements"] = autopilot.get("measurement_drops", {})
+        if autopilot["link"].get("wrong_address"):
+            links["autopilot_wrong_address"] = {"wrong_address": autopilot["link"]["wrong_address"]}
         drops[str(i)] = {k: v for k, v in links.items() if v}
     return {"failsafe_events": failsafes, "param_changes": changes, "mavlink_drops": drops,
             "refused_commands": sum(stats[f"plant-{i}"]["refused_commands"] for i in ids)}

@@ -146,8 +146,8 @@ class AutopilotProcess:
         for s in signals:
             if isinstance(s, Measurement):
                 tick = s.t_us // self.dt_us
-                if tick in self.measurements:
-                    continue          # the same measurement again (a re-send)
+                if tick in self.measurements or (last is not None and s == last):
+                    continue          # the same measurement again (the plant re-sends)
                 why = measurement_drop_reason(s, self.dt_us, last, max_tick)
                 if why is None:
                     self.measurements[tick] = s

@@ -23,6 +23,7 @@ from comms.mavlink_udp import UdpEndpoint
 from comms.link_signing import link_signing
 from comms.mavlink_vehicle import VehicleCodec
 from comms.messages import ACK, READY, STATE, DecodeError, GammaMessage, InboxFilter, decode, encode
+from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
 from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
@@ -76,7 +77,8 @@ class AutopilotProcess:
         self.clock = UdpEndpoint(*autopilot_clock_address(scn, vehicle_id),
                                  *router_clock_address(scn)) if mode == "lockstep" else None
         self.bus = VehicleLink(scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
-                               connect_timeout_s=CONNECT_S)
+                               connect_timeout_s=CONNECT_S,
+                               auth=node_auth(loaded, run_dir, f"vehicle-{vehicle_id}"))
         others = [v.id for v in scn.vehicles if v.id != vehicle_id]
         self.filter = InboxFilter(vehicle_id, others, self.node.cfg.gamma0, scn.max_gamma_rate_mps())
         self.rows: list[tuple] = []

@@ -20,6 +20,7 @@ from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_clock_address, router_clock_address, router_endpoint
 from runtime.node_io import Stalled, cpu_times
+from comms.zenoh_auth import credentials_dir, router_auth
 from runtime.process import Stopped, mark_ready
 
 STALL_S = 30.0
@@ -37,8 +38,10 @@ class RouterProcess:
         self.core = RouterCore(channel, self.ids, self.dt_us, positions_needed=distance)
         # the clock socket first: a port in use fails before Zenoh opens
         self.clock = UdpEndpoint(*router_clock_address(scn)) if mode == "lockstep" else None
+        directory = credentials_dir(loaded, run_dir)   # comms/zenoh_auth.py (None: off)
+        auth = None if directory is None else router_auth(directory, scn.endpoints.fleet, self.ids)
         self.link = RouterLink(scn.endpoints.fleet, [router_endpoint(scn)], self.ids,
-                               truth=distance)
+                               truth=distance, auth=auth)
         self.lateness_s: list[float] = []
         self.clock_peers = {i: autopilot_clock_address(scn, i) for i in self.ids}
         self.clock_rejected: Counter[str] = Counter()

@@ -164,7 +164,8 @@ def _endpoints(value: str | Iterable[str], what: str, *, for_connect: bool) -> l
 
 def zenoh_config(mode: str, listen: str | Iterable[str] = (),
                  connect: str | Iterable[str] = (), *,
-                 connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S) -> zenoh.Config:
+                 connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+                 auth: dict | None = None) -> zenoh.Config:
     """A Zenoh config for this bus: explicit endpoints, no multicast, no gossip.
 
     ``mode="router"`` needs at least one ``listen`` endpoint (it may also
@@ -229,6 +230,8 @@ def zenoh_config(mode: str, listen: str | Iterable[str] = (),
         put("connect/retry", {"period_init_ms": RETRY_PERIOD_INIT_MS,
                               "period_max_ms": RETRY_PERIOD_MAX_MS,
                               "period_increase_factor": RETRY_PERIOD_INCREASE_FACTOR})
+    for key, value in (auth or {}).items():   # comms/zenoh_auth.py: usrpwd, access control
+        put(key, value)
     return cfg
 
 
@@ -273,12 +276,14 @@ def open_session(cfg: zenoh.Config, what: str = "zenoh session") -> zenoh.Sessio
         raise BusConnectError(f"{what}: {exc}") from exc
 
 
-def _open_client(connect_endpoints, connect_timeout_s: float, who: str) -> zenoh.Session:
+def _open_client(connect_endpoints, connect_timeout_s: float, who: str,
+                 auth: dict | None = None) -> zenoh.Session:
     """A client session to the router, retried for ``connect_timeout_s``."""
     eps = _endpoints(connect_endpoints, "connect", for_connect=True)
-    cfg = zenoh_config("client", connect=eps, connect_timeout_s=connect_timeout_s)
+    cfg = zenoh_config("client", connect=eps, connect_timeout_s=connect_timeout_s, auth=auth)
+    hint = " (or it refused this session's credentials)" if auth else ""
     return open_session(cfg, f"{who}: no router reachable at {eps} within "
-                             f"{connect_timeout_s:g} s")
+                             f"{connect_timeout_s:g} s{hint}")
 
 
 def _check_timeout(timeout_s: float) -> float:
@@ -413,7 +418,7 @@ class RouterLink(_Link):
 
     def __init__(self, fleet: str, listen_endpoints: str | Iterable[str],
                  vehicle_ids: Iterable[int], *, connect_endpoints: str | Iterable[str] = (),
-                 enforce_star: bool = True, truth: bool = False):
+                 enforce_star: bool = True, truth: bool = False, auth: dict | None = None):
         super().__init__()
         self.fleet = check_fleet(fleet)
         ids = tuple(vehicle_ids)
@@ -435,9 +440,9 @@ class RouterLink(_Link):
         self._tx_ids = {tx_key(fleet, i): i for i in self.vehicle_ids}
         eps = _endpoints(listen_endpoints, "listen", for_connect=False)
         cfg = zenoh_config("router", eps, _endpoints(connect_endpoints, "connect",
-                                                     for_connect=True))
+                                                     for_connect=True), auth=auth)
         self.enforce_star = bool(enforce_star)
-        if self.enforce_star:
+        if self.enforce_star and not (auth and "access_control" in auth):   # auth: per-user ACL
             cfg.insert_json5("access_control", json.dumps(star_access_control(fleet)))
         t0 = time.perf_counter()
         self._session = open_session(cfg, f"router of fleet {fleet!r} cannot listen on {eps}")
@@ -583,7 +588,7 @@ class VehicleLink(_Link):
     """
 
     def __init__(self, fleet: str, vehicle_id: int, connect_endpoints: str | Iterable[str],
-                 *, connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S):
+                 *, connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S, auth: dict | None = None):
         super().__init__()
         self.fleet = check_fleet(fleet)
         self.vehicle_id = check_vehicle_id(vehicle_id)
@@ -593,7 +598,7 @@ class VehicleLink(_Link):
         self._rx_key = rx_key(fleet, vehicle_id)
         t0 = time.perf_counter()
         self._session = _open_client(connect_endpoints, connect_timeout_s,
-                                     f"vehicle {vehicle_id} of fleet {fleet!r}")
+                                     f"vehicle {vehicle_id} of fleet {fleet!r}", auth)
         self.open_time_s = time.perf_counter() - t0
         try:
             self._entities.append(self._session.declare_subscriber(self._rx_key,
@@ -663,10 +668,10 @@ class TruthPublisher(_Link):
     distance-dependent delays); nothing is received."""
 
     def __init__(self, fleet: str, vehicle_id: int, connect_endpoints: str | Iterable[str],
-                 *, connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S):
+                 *, connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S, auth: dict | None = None):
         super().__init__()
         self._session = _open_client(connect_endpoints, connect_timeout_s,
-                                     f"plant {vehicle_id} of fleet {fleet!r}")
+                                     f"plant {vehicle_id} of fleet {fleet!r}", auth)
         try:
             self._pub = _publisher(self._session, truth_key(fleet, vehicle_id))
             self._entities.append(self._pub)

@@ -188,6 +188,17 @@ class FirmwareCfg(Section):
     setpoint_max_age_s: Annotated[float, Field(ge=0.05, le=60)] = 1.0
 
 
+class ZenohCfg(Section):
+    """Authentication of every Zenoh session (comms/zenoh_auth.py). "generate": throwaway
+    credentials in ``<run_dir>/keys/zenoh`` for a SIL run (made by the harness, or by the
+    first node started by hand with that run directory); "files": ``credentials_dir``
+    (relative to the scenario) holds ``users.txt`` and one ``<user>.cred`` per process,
+    for a deployment; "off": no authentication (anyone on the network may join)."""
+
+    auth: Literal["generate", "files", "off"] = "generate"
+    credentials_dir: str = ""
+
+
 class ArdupilotCfg(Section):
     """Driving ArduPilot Rover boats (profile "ardupilot"). The autopilot side: how old the
     vehicle's state may be before it stops commanding, the rate it asks its streams at,
@@ -323,6 +334,7 @@ class Scenario(Section):
     mavlink: MavlinkCfg = MavlinkCfg()
     firmware: FirmwareCfg = FirmwareCfg()
     ardupilot: ArdupilotCfg = ArdupilotCfg()
+    zenoh: ZenohCfg = ZenohCfg()
     channel: ChannelCfg = ChannelCfg()
 
     @model_validator(mode="after")
@@ -354,6 +366,9 @@ class Scenario(Section):
                 self.mavlink.vehicle_type != "surface_boat":
             raise ValueError("vehicles with profile = 'ardupilot' are ArduPilot Rover boats: "
                              "set mavlink.vehicle_type = 'surface_boat'")
+        if self.zenoh.auth == "files" and not self.zenoh.credentials_dir:
+            raise ValueError("zenoh.auth = 'files' needs zenoh.credentials_dir (a directory "
+                             "with users.txt and one <user>.cred per process)")
         sg = self.mavlink.signing
         if sg.enabled and not sg.generate and not sg.companion_key_file:
             raise ValueError("mavlink.signing.enabled = true needs mavlink.signing.companion_key_file "
@@ -419,6 +434,9 @@ class LoadedScenario:
         data = _drop_none(self.scenario.model_dump(mode="json"))
         for v in data["vehicles"]:
             v["model"] = str(self.model_paths[v["id"]])
+        if data["zenoh"]["credentials_dir"]:
+            data["zenoh"]["credentials_dir"] = str(
+                (self.source.parent / data["zenoh"]["credentials_dir"]).resolve())
         signing = data["mavlink"]["signing"]
         for key in ("companion_key_file", "gcs_key_file"):   # relative to the source file
             if signing[key]:

@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 
+from comms.zenoh_auth import credentials_dir
 from runtime.config import LoadedScenario
 from runtime.node_io import read_rows
 from sil.harness import run_children
@@ -47,6 +48,7 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     dt_us = round(1e6 / scn.run.control_rate_hz)
     timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run.duration_s
     signing = scn.mavlink.signing
+    credentials_dir(loaded, run_dir)   # throwaway Zenoh credentials, before any process starts
     run_children(scenario_file, run_dir, mode, ids, timeout,
                  throwaway_keys=signing.enabled and signing.generate)
     return collect(loaded, mode, run_dir, "completed")

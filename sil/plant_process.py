@@ -27,6 +27,7 @@ from comms.mavlink_codec import PLANT_COMPONENT
 from comms.mavlink_udp import TlogWriter, UdpEndpoint
 from comms.mavlink_vehicle import VehicleCodec, parse_request, request_target
 from comms.messages import encode_truth
+from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import TruthPublisher
 from runtime.clock import FixedRateLoop
 from runtime.config import LoadedScenario
@@ -93,8 +94,9 @@ class PlantProcess:
                                         self.boot_us if stock else None)
         self.truth: list[tuple] = []
         # distance-dependent delays: the router needs this plant's true position
-        self.truth_pub = TruthPublisher(scn.endpoints.fleet, vehicle_id, router_endpoint(scn)) \
-            if uses_distance(scn) else None
+        self.truth_pub = TruthPublisher(
+            scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
+            auth=node_auth(loaded, run_dir, f"plant-{vehicle_id}")) if uses_distance(scn) else None
         self.last_packet = b""
         self.last_gcs_poll = 0.0
         self.last_resent_heartbeat = 0.0

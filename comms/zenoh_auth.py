@@ -1,0 +1,151 @@
+"""Authenticated Zenoh with Zenoh's own mechanisms (issue 10): user/password
+authentication of every session and the router's access control per user.
+
+Why user/password and not TLS client certificates: Zenoh's usrpwd authenticator and
+its ACL's ``usernames`` subjects give every process its own identity with nothing
+but two small text files, on any transport (TCP today); TLS certificates would also
+encrypt, but need a CA, per-process certificates and the TLS transport on every
+endpoint. Inside a SIL host, or a ship's network, identity is what the channel model
+needs: who may put on ``tx/<i>`` and read ``rx/<i>``. (Confidentiality on an
+untrusted network: Zenoh's TLS transport, left for later.)
+
+Users: ``vehicle-<i>`` (the autopilot of vehicle i), ``plant-<i>`` (its SIL plant, for
+ground truth), ``router``. Files in the credentials directory: ``users.txt`` (the
+router's dictionary, ``user:password`` lines) and ``<user>.cred`` (that user's own
+``user:password``), all 0600. Rules (default deny, on the router):
+vehicle i may put on ``tx/<i>`` and subscribe to ``rx/<i>``, and only it is sent
+``rx/<i>``; plant i may put on ``truth/<i>``; both are told of the router's own
+subscriptions (a Zenoh publisher sends only where a subscriber is declared). The router's own subscribers and
+publishers are local (not behind a link), so it still reads every ``tx`` and writes
+every ``rx``: only the router delivers. No password is ever logged.
+"""
+from __future__ import annotations
+
+import os
+import secrets
+import time
+from pathlib import Path
+
+from comms.zenoh_bus import PREFIX, check_fleet
+
+DICTIONARY = "users.txt"
+READY = ".complete"          # written last by whoever generated a directory
+
+
+class CredentialsError(RuntimeError):
+    """A credentials file missing or unreadable (the message names the file, never its
+    content)."""
+
+
+def users(vehicle_ids) -> list[str]:
+    return ["router"] + [f"{role}-{i}" for i in sorted(vehicle_ids) for role in ("vehicle", "plant")]
+
+
+def generate(directory: Path, vehicle_ids) -> None:
+    """Throwaway credentials for one SIL run (the first process to get here writes them,
+    the others wait for READY). Never overwrites a complete directory."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True, mode=0o700)
+    if (directory / READY).exists():
+        return
+    lock = directory / ".lock"
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except FileExistsError:
+        _wait_complete(directory)
+        return
+    os.close(fd)
+    entries = {u: secrets.token_hex(16) for u in users(vehicle_ids)}
+    _write(directory / DICTIONARY, "".join(f"{u}:{p}\n" for u, p in entries.items()))
+    for u, p in entries.items():
+        _write(directory / f"{u}.cred", f"{u}:{p}\n")
+    _write(directory / READY, "")
+
+
+def _write(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+
+
+def _wait_complete(directory: Path, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (directory / READY).exists():
+        if time.monotonic() > deadline:
+            raise CredentialsError(f"zenoh credentials in {directory} never completed")
+        time.sleep(0.02)
+
+
+def credential(directory: Path, user: str) -> tuple[str, str]:
+    """(user, password) from ``<directory>/<user>.cred``."""
+    path = Path(directory) / f"{user}.cred"
+    try:
+        name, _, password = path.read_text().strip().partition(":")
+    except OSError as exc:
+        raise CredentialsError(f"zenoh credentials: cannot read {path} ({exc.strerror})") from None
+    if name != user or not password:
+        raise CredentialsError(f"zenoh credentials: {path} is not 'user:password' for {user}")
+    return name, password
+
+
+def client_auth(directory: Path, user: str) -> dict:
+    """Config entries of a client session authenticating as ``user``."""
+    name, password = credential(directory, user)
+    return {"transport/auth/usrpwd": {"user": name, "password": password}}
+
+
+def router_auth(directory: Path, fleet: str, vehicle_ids) -> dict:
+    """Config entries of the router: its credentials, the dictionary, the ACL."""
+    dictionary = Path(directory) / DICTIONARY
+    if not dictionary.is_file():
+        raise CredentialsError(f"zenoh credentials: no dictionary {dictionary}")
+    name, password = credential(directory, "router")
+    return {"transport/auth/usrpwd": {"user": name, "password": password,
+                                      "dictionary_file": str(dictionary.resolve())},
+            "access_control": access_control(fleet, vehicle_ids)}
+
+
+def access_control(fleet: str, vehicle_ids) -> dict:
+    """Default deny; per vehicle and plant exactly what their role needs (module doc)."""
+    base = f"{PREFIX}/{check_fleet(fleet)}"
+    rules, subjects, policies = [], [], []
+    for i in sorted(vehicle_ids):
+        v, p = f"vehicle-{i}", f"plant-{i}"
+        rules += [
+            {"id": f"{v}_tx", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+             "key_exprs": [f"{base}/tx/{i}"]},
+            {"id": f"{v}_rx_sub", "permission": "allow", "flows": ["ingress"],
+             "messages": ["declare_subscriber"], "key_exprs": [f"{base}/rx/{i}"]},
+            {"id": f"{v}_rx", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+             "key_exprs": [f"{base}/rx/{i}"]},
+            {"id": f"{p}_truth", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+             "key_exprs": [f"{base}/truth/{i}"]},
+        ]
+        if i == min(vehicle_ids):   # shared: the router's own subscriptions, told to its clients
+            rules.append({"id": "router_subscriptions", "permission": "allow", "flows": ["egress"],
+                          "messages": ["declare_subscriber"],
+                          "key_exprs": [f"{base}/tx/**", f"{base}/truth/**"]})
+        subjects += [{"id": v, "usernames": [v]}, {"id": p, "usernames": [p]}]
+        policies += [{"rules": [f"{v}_tx", f"{v}_rx_sub", f"{v}_rx", "router_subscriptions"],
+                      "subjects": [v]},
+                     {"rules": [f"{p}_truth", "router_subscriptions"], "subjects": [p]}]
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def credentials_dir(loaded, run_dir) -> Path | None:
+    """Where this run's Zenoh credentials are (generated on first use), None if off."""
+    cfg = loaded.scenario.zenoh
+    if cfg.auth == "off":
+        return None
+    if cfg.auth == "files":
+        return (loaded.source.parent / cfg.credentials_dir).resolve()
+    directory = Path(run_dir) / "keys" / "zenoh"
+    generate(directory, [v.id for v in loaded.scenario.vehicles])
+    return directory
+
+
+def node_auth(loaded, run_dir, user: str) -> dict | None:
+    """Client config entries for ``user`` (None: authentication off)."""
+    directory = credentials_dir(loaded, run_dir)
+    return None if directory is None else client_auth(directory, user)

@@ -1,0 +1,67 @@
+"""Issue 10 item 6: every Zenoh session authenticates (user/password) and the router's
+access control lets vehicle i put only on tx/<i> and read only rx/<i>."""
+from __future__ import annotations
+
+import time
+
+import pytest
+import zenoh
+
+from comms.zenoh_auth import client_auth, generate, router_auth
+from comms.zenoh_bus import BusConnectError, RouterLink, VehicleLink, rx_key, tx_key, zenoh_config
+from runtime.ports import free_port_base
+
+FLEET = "authfleet"
+
+
+@pytest.fixture
+def star(tmp_path):
+    generate(tmp_path / "cred", [1, 2])
+    ep = f"tcp/127.0.0.1:{free_port_base([1, 2])}"
+    router = RouterLink(FLEET, [ep], [1, 2], auth=router_auth(tmp_path / "cred", FLEET, [1, 2]))
+    yield router, ep, tmp_path / "cred"
+    router.close()
+
+
+def _drain(link, seconds=1.0):
+    out, deadline = [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        out += link.receive(0.05)
+    return out
+
+
+def test_no_or_wrong_credentials_cannot_connect(star):
+    _, ep, cred = star
+    with pytest.raises(BusConnectError):
+        VehicleLink(FLEET, 1, [ep], connect_timeout_s=1.5)
+    wrong = {"transport/auth/usrpwd": {"user": "vehicle-1", "password": "guess"}}
+    with pytest.raises(BusConnectError):
+        VehicleLink(FLEET, 1, [ep], connect_timeout_s=1.5, auth=wrong)
+
+
+def test_a_vehicle_puts_only_on_its_tx_and_reads_only_its_rx(star):
+    router, ep, cred = star
+    v1 = VehicleLink(FLEET, 1, [ep], auth=client_auth(cred, "vehicle-1"))
+    v2 = VehicleLink(FLEET, 2, [ep], auth=client_auth(cred, "vehicle-2"))
+    # vehicle 1's credentials used as vehicle 2 (its publisher is on tx/2, its subscriber on rx/2)
+    impostor = VehicleLink(FLEET, 2, [ep], auth=client_auth(cred, "vehicle-1"))
+    raw_cfg = zenoh_config("client", connect=[ep], auth=client_auth(cred, "vehicle-1"))
+    raw = zenoh.open(raw_cfg)
+    try:
+        assert router.wait_vehicles(10.0, [1, 2])
+        time.sleep(0.3)
+        v1.send(b"genuine-1")
+        impostor.send(b"forged-as-2")
+        raw.put(tx_key(FLEET, 2), b"raw-forged-as-2")
+        raw.put(rx_key(FLEET, 2), b"straight-to-rx-2")      # bypassing the router
+        got = _drain(router)
+        assert got == [(1, b"genuine-1")]
+        router.deliver(2, b"for-2")
+        assert [p for p in _drain(v2)] == [b"for-2"]         # not "straight-to-rx-2"
+        assert _drain(impostor, 0.5) == []                   # cannot read rx/2
+        v2.send(b"genuine-2")
+        assert _drain(router) == [(2, b"genuine-2")]
+    finally:
+        raw.close()
+        for link in (v1, v2, impostor):
+            link.close()

@@ -19,7 +19,7 @@ from autopilot.plausibility import AHEAD_TICKS, measurement_drop_reason
 from comms import lockstep_clock
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
-from comms.mavlink_udp import UdpEndpoint
+from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.link_signing import link_signing
 from comms.mavlink_vehicle import VehicleCodec
 from comms.messages import ACK, READY, STATE, DecodeError, GammaMessage, InboxFilter, decode, encode
@@ -76,6 +76,7 @@ class AutopilotProcess:
             (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg, scn.mavlink.origin_alt_m))
         self.clock = UdpEndpoint(*autopilot_clock_address(scn, vehicle_id),
                                  *router_clock_address(scn)) if mode == "lockstep" else None
+        self.router_clock = resolved(router_clock_address(scn))
         self.bus = VehicleLink(scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
                                connect_timeout_s=CONNECT_S,
                                auth=node_auth(loaded, run_dir, f"vehicle-{vehicle_id}"))
@@ -114,8 +115,11 @@ class AutopilotProcess:
         return bool(payloads)
 
     def drain_clock(self, timeout_s: float, k: int) -> bool:
-        datagrams = self.clock.recv(timeout_s)
-        for datagram in datagrams:
+        datagrams = self.clock.recv_from(timeout_s)
+        for datagram, address in datagrams:
+            if address != self.router_clock:   # marks count only from the router's socket
+                self.clock_rejected["wrong_address"] += 1
+                continue
             try:
                 mark = lockstep_clock.decode_mark(datagram)
             except DecodeError as exc:

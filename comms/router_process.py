@@ -13,6 +13,7 @@ from pathlib import Path
 
 from comms.build import channel_from_scenario, uses_distance
 from comms.lockstep_clock import READY, decode_mark, encode_mark
+from comms.mavlink_udp import resolved
 from comms.mavlink_udp import UdpEndpoint
 from comms.messages import DecodeError
 from comms.router import RouterCore
@@ -44,6 +45,9 @@ class RouterProcess:
                                truth=distance, auth=auth)
         self.lateness_s: list[float] = []
         self.clock_peers = {i: autopilot_clock_address(scn, i) for i in self.ids}
+        # a vehicle's READY counts only from its autopilot's clock socket (UDP has no
+        # other identity; gamma messages have Zenoh's authentication)
+        self.clock_sources = {resolved(a): i for i, a in self.clock_peers.items()}
         self.clock_rejected: Counter[str] = Counter()
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
@@ -76,7 +80,7 @@ class RouterProcess:
 
         self.link.handle_in_callbacks(on_item)
         while not done.is_set():
-            for datagram in self.clock.recv(0.5):
+            for datagram, address in self.clock.recv_from(0.5):
                 try:
                     mark = decode_mark(datagram)
                 except DecodeError as exc:
@@ -84,6 +88,9 @@ class RouterProcess:
                     continue
                 if mark.kind != READY or mark.vehicle_id not in self.clock_peers:
                     self.clock_rejected["not_a_vehicle_ready"] += 1
+                    continue
+                if self.clock_sources.get(address) != mark.vehicle_id:
+                    self.clock_rejected["wrong_address"] += 1
                     continue
                 with lock:
                     send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count))

@@ -9,6 +9,7 @@ import ctypes
 import os
 import signal
 import sys
+import threading
 from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
@@ -18,7 +19,16 @@ class Stopped(Exception):
     """Raised in the main thread when the process is asked to stop (SIGTERM, SIGINT)."""
 
 
+STOP_GRACE_S = 5.0   # after a stop request the process is gone within this, whatever hangs
+
+
 def _raise_stopped(signum, frame):
+    # the cleanup this starts (rows to disk, sockets and Zenoh sessions closed) gets
+    # STOP_GRACE_S; a close that hangs (a futex wait inside a native library, seen under
+    # CPU load) cannot keep the process alive past it
+    timer = threading.Timer(STOP_GRACE_S, os._exit, (128 + signum,))
+    timer.daemon = True
+    timer.start()
     raise Stopped(signal.Signals(signum).name)
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 READY_TIMEOUT_S = 60.0
 POLL_S = 0.02
-TERM_GRACE_S = 3.0
+TERM_GRACE_S = 6.0   # > runtime.process.STOP_GRACE_S: a node writes its rows first
 
 
 class ChildFailed(RuntimeError):

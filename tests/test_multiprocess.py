@@ -261,9 +261,12 @@ def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
     from comms.lockstep_clock import READY, RELEASE, ClockMark, encode_mark
     base = free_port_base([1, 2, 3])
     junk = [b"", b"not a mark", encode_mark(ClockMark(READY, 9, 1, 0))[:-1] + b"\x07",
-            encode_mark(ClockMark(READY, 9, 1, 0))]                       # no vehicle 9
+            encode_mark(ClockMark(READY, 9, 1, 0)),                       # no vehicle 9
+            encode_mark(ClockMark(READY, 1, 10**6, 0))]                   # forged: vehicle 1 "done"
     to_autopilot = [b"\xff" * 18, encode_mark(ClockMark(RELEASE, 3, 10**6, 0)),   # not for 1/2
-                    encode_mark(ClockMark(READY, 1, 10**6, 0))]          # READY to a vehicle
+                    encode_mark(ClockMark(READY, 1, 10**6, 0)),          # READY to a vehicle
+                    encode_mark(ClockMark(RELEASE, 1, 50, 0)),           # forged releases
+                    encode_mark(ClockMark(RELEASE, 2, 50, 0))]
     stop = threading.Event()
     sent = [0]
 
@@ -291,7 +294,9 @@ def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
     assert code == 0
     lock = json.loads((tmp_path / "lock" / "metrics.json").read_text())
     assert sent[0] > 0 and sum(lock["clock_rejected"].values()) > 0
-    assert set(lock["clock_rejected"]) <= {"malformed", "not_a_vehicle_ready", "not_for_this_vehicle"}
+    assert set(lock["clock_rejected"]) <= {"malformed", "not_a_vehicle_ready",
+                                           "not_for_this_vehicle", "wrong_address"}
+    assert lock["clock_rejected"]["wrong_address"] > 0   # marks count only from their peer
     _run(tmp_path / "inproc", "inprocess", "--duration", "20")
     assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \
         (tmp_path / "inproc" / "timeseries.csv").read_bytes()
@@ -321,3 +326,27 @@ def test_a_taken_port_is_reported_not_stolen(tmp_path, capsys):
     status = json.loads((tmp_path / "run" / "metrics.json").read_text())["status"]
     assert status.startswith("failed: plant-2 stopped") and "in use" in \
         (tmp_path / "run" / "logs" / "plant-2.log").read_text()
+
+
+def test_sigterm_and_harness_death_under_cpu_load_leave_no_process(tmp_path):
+    """Issue 10 item 4: with a busy process on every core, SIGTERM of the harness ends
+    the run as interrupted and a killed harness takes every child with it, both within
+    a bounded time (each node exits STOP_GRACE_S after a stop request whatever hangs)."""
+    burners = [subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\n"
+                                 "while time.time() - t < 120: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        proc, out, pids = _start_harness(tmp_path / "a")
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+        assert proc.returncode == 130
+        assert _wait_gone(pids.values(), timeout=20) == []
+        assert json.loads((out / "metrics.json").read_text())["status"] == "interrupted"
+        proc, _, pids = _start_harness(tmp_path / "b")
+        proc.kill()
+        proc.communicate(timeout=30)
+        assert _wait_gone(pids.values(), timeout=20) == []
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait(timeout=10)

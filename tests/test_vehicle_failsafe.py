@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -106,28 +105,15 @@ def _hostile_frames(vid: int) -> list[bytes]:
     return frames
 
 
-def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
-    base = free_port_base([1, 2, 3])
-    args = ["--duration", "30", "--seed", "2", "--quiet", "--no-plots"]
+def _under_fire(tmp_path, base: int, attack, args, *lock_args) -> dict:
+    """A lockstep run while ``attack(stop_event)`` runs on a thread: it must equal the
+    in-process run byte for byte; returns the lockstep run's metrics."""
     stop = threading.Event()
-    sent = [0]
-
-    def spray():
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        frames = {vid: _hostile_frames(vid) for vid in (1, 2, 3)}
-        while not stop.is_set():
-            for vid, batch in frames.items():
-                for f in batch:
-                    sock.sendto(f, ("127.0.0.1", base + 10 * vid))
-                    sent[0] += 1
-            time.sleep(0.005)
-        sock.close()
-
-    thread = threading.Thread(target=spray, daemon=True)
+    thread = threading.Thread(target=attack, args=(stop,), daemon=True)
     thread.start()
     try:
         assert main(["run", str(SCENARIO), "--mode", "lockstep", "--out", str(tmp_path / "lock"),
-                     "--port-base", str(base), *args]) == 0
+                     "--port-base", str(base), *lock_args, *args]) == 0
     finally:
         stop.set()
         thread.join(timeout=10)
@@ -135,11 +121,38 @@ def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
                  *args]) == 0
     assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \
         (tmp_path / "inproc" / "timeseries.csv").read_bytes()
-    m = json.loads((tmp_path / "lock" / "metrics.json").read_text())
+    return json.loads((tmp_path / "lock" / "metrics.json").read_text())
+
+
+def _spray(base: int, frames_of, stop, period_s: float = 0.005) -> None:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    while not stop.is_set():
+        for vid in (1, 2, 3):
+            for f in frames_of(vid):
+                sock.sendto(f, ("127.0.0.1", base + 10 * vid))
+        time.sleep(period_s)
+    sock.close()
+
+
+def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
+    base = free_port_base([1, 2, 3])
+    frames = {vid: _hostile_frames(vid) for vid in (1, 2, 3)}
+    m = _under_fire(tmp_path, base, lambda stop: _spray(base, frames.get, stop),
+                    ["--duration", "30", "--seed", "2", "--quiet", "--no-plots"])
     counted = sum(n for v in m["mavlink_drops"].values() for n in v.get("companion", {}).values())
     assert counted > 1000              # a flood: some are lost before the sockets exist
     assert all(v["companion"]["wrong_address"] > 0 for v in m["mavlink_drops"].values())
     assert m["failsafe_events"] == []
+
+
+def _unsigned_and_forged(vid: int, rng) -> list[bytes]:
+    spoof = mav.MAVLink(None, vid, 191)
+    unsigned = spoof.set_position_target_local_ned_encode(
+        0, vid, 1, 8, 1511, 0, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0.0).pack(spoof)
+    forged = bytearray(unsigned)
+    forged[2] |= 0x01                                    # "signed", link 0
+    forged += bytes([0]) + (2**47).to_bytes(6, "little") + rng.bytes(6)
+    return [unsigned, bytes(forged)]
 
 
 def test_signed_links_drop_unsigned_and_forged_frames(tmp_path):
@@ -147,39 +160,11 @@ def test_signed_links_drop_unsigned_and_forged_frames(tmp_path):
     frames with a random signature and a far-future timestamp are dropped, counted, and
     lock nobody out (the run completes)."""
     base = free_port_base([1, 2, 3])
-    args = ["--duration", "20", "--seed", "3", "--quiet", "--no-plots"]
-    stop = threading.Event()
-
-    def spray():
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        rng = np.random.default_rng(7)
-        while not stop.is_set():
-            for vid in (1, 2, 3):
-                spoof = mav.MAVLink(None, vid, 191)
-                unsigned = spoof.set_position_target_local_ned_encode(
-                    0, vid, 1, 8, 1511, 0, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0.0).pack(spoof)
-                forged = bytearray(unsigned)
-                forged[2] |= 0x01                                    # "signed", link 0
-                forged += bytes([0]) + (2**47).to_bytes(6, "little") + rng.bytes(6)
-                for frame in (unsigned, bytes(forged)):
-                    sock.sendto(frame, ("127.0.0.1", base + 10 * vid))
-            time.sleep(0.005)
-        sock.close()
-
-    thread = threading.Thread(target=spray, daemon=True)
-    thread.start()
-    try:
-        assert main(["run", str(SCENARIO), "--mode", "lockstep", "--out", str(tmp_path / "lock"),
-                     "--port-base", str(base), "--set", "mavlink.signing.enabled=true",
-                     "--set", "mavlink.signing.generate=true", *args]) == 0
-    finally:
-        stop.set()
-        thread.join(timeout=10)
-    assert main(["run", str(SCENARIO), "--mode", "inprocess", "--out", str(tmp_path / "inproc"),
-                 *args]) == 0
-    assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \
-        (tmp_path / "inproc" / "timeseries.csv").read_bytes()
-    m = json.loads((tmp_path / "lock" / "metrics.json").read_text())
+    rng = np.random.default_rng(7)
+    m = _under_fire(tmp_path, base,
+                    lambda stop: _spray(base, lambda vid: _unsigned_and_forged(vid, rng), stop),
+                    ["--duration", "20", "--seed", "3", "--quiet", "--no-plots"],
+                    "--set", "mavlink.signing.enabled=true", "--set", "mavlink.signing.generate=true")
     for drops in m["mavlink_drops"].values():
         assert drops["companion"]["signing_unsigned"] > 0
         assert drops["companion"]["signing_bad_signature"] > 0
@@ -206,12 +191,10 @@ def test_replayed_signed_setpoints_change_nothing(tmp_path):
     """Genuine signed setpoints, captured from the vehicle's own tlog while the run goes
     on and sent again: dropped as replays, counted, and the run equals in-process."""
     base = free_port_base([1, 2, 3])
-    args = ["--duration", "30", "--seed", "1", "--quiet", "--no-plots"]
-    out = tmp_path / "lock"
-    tlog = out / "mavlink" / "fc-2.tlog"
-    stop, replayed = threading.Event(), [0]
+    tlog = tmp_path / "lock" / "mavlink" / "fc-2.tlog"
+    replayed = [0]
 
-    def replay():
+    def replay(stop):
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         while not stop.is_set():
             for frame in _signed_setpoints(tlog)[-20:]:
@@ -220,17 +203,8 @@ def test_replayed_signed_setpoints_change_nothing(tmp_path):
             time.sleep(0.01)
         sock.close()
 
-    thread = threading.Thread(target=replay, daemon=True)
-    thread.start()
-    try:
-        assert main(["run", str(SCENARIO), "--mode", "lockstep", "--out", str(out),
-                     "--port-base", str(base), "--set", "mavlink.signing.enabled=true",
-                     "--set", "mavlink.signing.generate=true", *args]) == 0
-    finally:
-        stop.set()
-        thread.join(timeout=10)
-    assert main(["run", str(SCENARIO), "--mode", "inprocess", "--out", str(tmp_path / "inproc"),
-                 *args]) == 0
-    assert (out / "timeseries.csv").read_bytes() == (tmp_path / "inproc" / "timeseries.csv").read_bytes()
-    drops = json.loads((out / "metrics.json").read_text())["mavlink_drops"]["2"]["companion"]
+    m = _under_fire(tmp_path, base, replay, ["--duration", "30", "--seed", "1", "--quiet",
+                                             "--no-plots"],
+                    "--set", "mavlink.signing.enabled=true", "--set", "mavlink.signing.generate=true")
+    drops = m["mavlink_drops"]["2"]["companion"]
     assert replayed[0] > 100 and drops["signing_replay"] > 100

@@ -1,8 +1,9 @@
 """Driving a stock ArduPilot Rover boat (vehicle profile "ardupilot").
 
 A profile says how to arm, which modes, which messages carry the state, which rates
-to request and which clock the stamps are on .
-For ArduPilot Rover, from its documented behaviour:
+to request and which clock the stamps are on. Our plant's profile ("sil") is the
+ODOMETRY-in-sim-time one in autopilot/process.py; for ArduPilot Rover, from its
+documented behaviour:
 
 - arm with MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1) and enter GUIDED (custom mode
   15) with MAV_CMD_DO_SET_MODE (param1 = 1, custom mode enabled); both are refused for

@@ -40,8 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "deterministic; realtime: the same processes on the wall clock; "
                           "inprocess: every node in this process with in-memory transports")
     run.add_argument("--port-base", default=None, metavar="N|auto",
-                     help="override endpoints.base_port (auto: pick free ports, so parallel "
-                          "runs do not collide)")
+                     help="ports of the run's processes: N, or auto (free ones picked now, so "
+                          "parallel runs never collide); default: endpoints.base_port if the "
+                          "scenario sets it, else auto")
     run.add_argument("--out", type=Path, default=None,
                      help="run directory (default: runs/<name>-seed<N>, never overwritten)")
     run.add_argument("--overwrite", action="store_true",

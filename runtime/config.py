@@ -346,6 +346,19 @@ class Scenario(Section):
             if i not in ids or j not in ids or i == j:
                 raise ValueError(f"topology.edges: edge [{i}, {j}] must join two "
                                  f"different vehicle ids of {sorted(ids)}")
+        seen = set()
+        for i, j in self.topology.edges:
+            if frozenset((i, j)) in seen:
+                raise ValueError(f"topology.edges: edge [{i}, {j}] is listed twice (edges are "
+                                 "undirected: [i, j] and [j, i] are the same edge)")
+            seen.add(frozenset((i, j)))
+        if self.path.type == "lawnmower":
+            for k, v in enumerate(self.vehicles):
+                if abs(v.lane_offset_m) >= self.path.turn_radius_m:
+                    raise ValueError(
+                        f"vehicles[{k}].lane_offset_m = {v.lane_offset_m}: a lane offset must be "
+                        f"smaller than path.turn_radius_m = {self.path.turn_radius_m} in magnitude "
+                        "(the inner lane of a turn would fold back on itself)")
         lonely = [v for v in ids if not any(v in e for e in self.topology.edges)]
         if lonely:
             raise ValueError(f"topology.edges: vehicles {lonely} have no neighbour")

@@ -21,8 +21,17 @@ def scenario_overrides(args) -> list[str]:
 
 
 def resolve_port_base(args, overrides: list[str]) -> list[str]:
-    if args.port_base is None or args.mode == "inprocess":
+    """Ports of a harness-started run: ``--port-base N``, the scenario's
+    ``endpoints.base_port`` if the file (or a --set) fixes it, else free ones picked now
+    (``auto``), so runs started side by side never collide. Field-like deployments
+    (nodes started on their own) always use the configured ports."""
+    if args.mode == "inprocess":
         return overrides
+    if args.port_base is None:
+        fixed = "base_port" in load_scenario(args.scenario, overrides).scenario.endpoints.model_fields_set
+        if fixed:
+            return overrides
+        args.port_base = "auto"
     if args.port_base == "auto":
         from runtime.ports import free_port_base
         ids = [v.id for v in load_scenario(args.scenario, overrides).scenario.vehicles]

@@ -66,6 +66,8 @@ BAD_INPUTS = [
     (["--set", "nonsense"], "dotted.key=value"),
     (["--duration", "-5"], "run.duration_s"),
     (["--duration", "0.01"], "shorter than one control period"),
+    (["--set", "vehicles.1.lane_offset_m=35"], "vehicles[1].lane_offset_m"),     # R = 30 m
+    (["--set", "topology.edges=[[1, 2], [1, 3], [2, 1]]"], "listed twice"),
 ]
 
 

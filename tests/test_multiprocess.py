@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -350,3 +351,22 @@ def test_sigterm_and_harness_death_under_cpu_load_leave_no_process(tmp_path):
         for b in burners:
             b.kill()
             b.wait(timeout=10)
+
+
+def test_two_lockstep_runs_started_at_once_without_port_options_both_succeed(tmp_path):
+    """Issue 12 item 3: harness-started runs pick free ports unless the scenario fixes them."""
+    procs = [subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+                               "--out", str(tmp_path / f"run{k}"), "--duration", "10",
+                               "--quiet", "--no-plots"], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in (1, 2)]
+    try:
+        errs = [p.communicate(timeout=120)[1] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], errs
+    bases = [tomllib.loads((tmp_path / f"run{k}" / "scenario.resolved.toml").read_text())
+             ["endpoints"]["base_port"] for k in (1, 2)]
+    assert bases[0] != bases[1]
+    assert (tmp_path / "run1" / "timeseries.csv").read_bytes() == \
+        (tmp_path / "run2" / "timeseries.csv").read_bytes()

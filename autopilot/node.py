@@ -20,7 +20,7 @@ from autopilot.core.outer_loop import (OuterLoopGains, gamma_accel_strategy2,
                                        gamma_rate_strategy1, position_error,
                                        speed_references)
 from autopilot.core.paths import LanePath
-from comms.messages import ACK, STATE, GammaMessage
+from comms.messages import ACK, LOST, STATE, GammaMessage
 from runtime.signals import Measurement, Setpoint
 
 
@@ -68,6 +68,8 @@ class AutopilotNode:
         c = self.coordinator
         if msg.kind == STATE and c.hears(msg.sender):
             c.receive_state(msg.sender, msg.seq, msg.t_send, msg.gamma, t_now)
+        elif msg.kind == LOST:
+            c.lose(msg.sender)
         elif msg.kind == ACK and msg.ack_sender == self.cfg.vehicle_id:
             c.receive_ack(msg.sender, msg.ack_seq, t_now, msg.gamma)
 

@@ -22,7 +22,8 @@ from comms.mavlink_port import MavlinkPort
 from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.link_signing import link_signing
 from comms.mavlink_vehicle import VehicleCodec
-from comms.messages import ACK, READY, STATE, DecodeError, GammaMessage, InboxFilter, decode, encode
+from comms.messages import (ACK, LOST, READY, STATE, DecodeError, GammaMessage, InboxFilter,
+                            decode, encode)
 from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
@@ -108,10 +109,14 @@ class AutopilotProcess:
                 msg = decode(payload)
             except DecodeError:
                 self.filter.dropped["malformed"] += 1
-            if msg is not None and msg.kind not in (STATE, ACK):
+            if msg is not None and msg.kind not in (STATE, ACK, LOST):
                 self.filter.dropped["unexpected_kind"] += 1
                 msg = None
-            self.arrived.append(msg if msg is not None and self.filter.accept(msg, now) else None)
+            ok = msg is not None and self.filter.accept(msg, now)
+            if ok and msg.kind == LOST:
+                print(f"autopilot {self.vid}: neighbour {msg.sender} lost (silent); coordinating "
+                      "without it until it is heard again", flush=True)
+            self.arrived.append(msg if ok else None)
         return bool(payloads)
 
     def drain_clock(self, timeout_s: float, k: int) -> bool:

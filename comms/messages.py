@@ -28,7 +28,10 @@ from dataclasses import dataclass
 SCHEMA_VERSION = 2
 MAGIC = 0x47  # 'G'
 STATE, ACK, READY, RELEASE = 0, 1, 2, 3
-KINDS = (STATE, ACK, READY, RELEASE)
+# LOST: from the router only (the access control lets nobody else put on rx/<i>):
+# vehicle ``sender`` has been silent past run.vehicle_timeout_s (real time)
+LOST = 4
+KINDS = (STATE, ACK, READY, RELEASE, LOST)
 _FORMAT = struct.Struct("<BBBBHHHHIIdd")
 WIRE_SIZE = _FORMAT.size
 MAX_ABS_GAMMA = 1e7  # [m]: far beyond any path; larger is garbage

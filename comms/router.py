@@ -171,5 +171,6 @@ class RouterCore:
             del self.truth[old]
         return True
 
-    def all_ready(self, tick: int) -> bool:
-        return len(self.ready) == len(self.ids) and min(self.ready.values()) >= tick
+    def all_ready(self, tick: int, excluding=()) -> bool:
+        """Every vehicle (but ``excluding``: the lost ones, in real time) reached ``tick``."""
+        return all(self.ready.get(i, -1) >= tick for i in self.ids if i not in excluding)

@@ -13,9 +13,8 @@ from pathlib import Path
 
 from comms.build import channel_from_scenario, uses_distance
 from comms.lockstep_clock import READY, decode_mark, encode_mark
-from comms.mavlink_udp import resolved
-from comms.mavlink_udp import UdpEndpoint
-from comms.messages import DecodeError
+from comms.mavlink_udp import UdpEndpoint, resolved
+from comms.messages import LOST, DecodeError, GammaMessage, encode
 from comms.router import RouterCore
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
@@ -49,6 +48,11 @@ class RouterProcess:
         # other identity; gamma messages have Zenoh's authentication)
         self.clock_sources = {resolved(a): i for i, a in self.clock_peers.items()}
         self.clock_rejected: Counter[str] = Counter()
+        self.neighbours_of = scn.neighbours_of()
+        self.vehicle_timeout_s = scn.run.vehicle_timeout_s
+        self.heard: dict[int, float] = {}         # real time: when each vehicle was last heard
+        self.lost: dict[int, float] = {}          # vehicle -> router time it was declared lost
+        self.lost_events: list[dict] = []
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
 
@@ -108,7 +112,7 @@ class RouterProcess:
         channel = self.core.channel
         if self.core.positions_needed:
             channel.positions = self.realtime_positions
-        while not self.core.all_ready(self.n_ticks):
+        while not self.core.all_ready(self.n_ticks, excluding=self.lost):
             now_us = round((time.monotonic() - t0) * 1e6)
             due = channel.next_due_us()
             wait_s = 0.2 if due is None else min(0.2, max(0.0, (due - now_us) * 1e-6))
@@ -116,12 +120,35 @@ class RouterProcess:
                 if isinstance(item, Truth):
                     self.core.on_truth(item.vehicle_id, item.payload, realtime=True)
                 else:
+                    self.heard[item[0]] = time.monotonic()
                     self.core.on_payload(*item, round((time.monotonic() - t0) * 1e6))
+            self.watch_silence(time.monotonic() - t0)
             now_us = round((time.monotonic() - t0) * 1e6)
             while (due := channel.next_due_us()) is not None and due <= now_us:
                 self.lateness_s.append((now_us - due) * 1e-6)
                 for dst, out in channel.release(due, now_us * 1e-6):
                     self.link.deliver(dst, out)
+
+    def watch_silence(self, t_s: float) -> None:
+        """Real time: a vehicle silent past vehicle_timeout_s (after it was first heard)
+        is lost: recorded, and each neighbour is told (a LOST message on its rx key);
+        heard again, it rejoins (its neighbours take it back with its next gamma)."""
+        now = time.monotonic()
+        for i, heard in self.heard.items():
+            if i in self.lost:
+                if heard > now - self.vehicle_timeout_s and heard >= self.lost[i]:
+                    del self.lost[i]
+                    self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "rejoined"})
+                    print(f"router: vehicle {i} heard again: rejoined", flush=True)
+            elif now - heard > self.vehicle_timeout_s:
+                self.lost[i] = now
+                self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "lost"})
+                nbs = self.neighbours_of[i]
+                print(f"router: vehicle {i} lost (silent for {self.vehicle_timeout_s:g} s); "
+                      f"telling {list(nbs)}", flush=True)
+                notice = len(self.lost_events)   # increasing: a later loss is not a duplicate
+                for j in nbs:
+                    self.link.deliver(j, encode(GammaMessage(i, notice, t_s, 0.0, LOST, dst=j)))
 
     def close(self) -> None:
         self.link.close()
@@ -136,7 +163,7 @@ class RouterProcess:
         late = sorted(self.lateness_s)
         stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
-                     clock_rejected=dict(self.clock_rejected),
+                     clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
                      loop_cpu_s=getattr(self, 'loop_cpu_s', None),
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)
         raw = run_dir / "raw"

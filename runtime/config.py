@@ -35,6 +35,9 @@ class RunCfg(Section):
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 1
     control_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 10.0
     plant_rate_hz: Annotated[float, Field(gt=0, le=10000)] = 50.0
+    # real time: a vehicle the router has not heard for this long is lost (its neighbours
+    # are told and coordinate without it; the run ends when the others finish)
+    vehicle_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
 
     @model_validator(mode="after")
     def _rates(self):

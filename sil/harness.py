@@ -9,6 +9,7 @@ children also die with the harness through PR_SET_PDEATHSIG.
 """
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -19,6 +20,7 @@ from pathlib import Path
 
 READY_TIMEOUT_S = 60.0
 POLL_S = 0.02
+LOST_GRACE_S = 10.0  # after the router ends, how long the other processes may take to end
 TERM_GRACE_S = 6.0   # > runtime.process.STOP_GRACE_S: a node writes its rows first
 
 
@@ -87,14 +89,32 @@ class Supervisor:
 
     def wait_done(self) -> None:
         deadline = time.monotonic() + self.timeout_s
+        router_done = None
         while any(c.proc.poll() is None for c in self.children):
             self._check_failures()
+            if router_done is None and self.children[0].proc.poll() == 0:
+                router_done = time.monotonic()
+            if router_done is not None and time.monotonic() - router_done > LOST_GRACE_S:
+                self._lost_vehicles()
             if time.monotonic() > deadline:
                 running = [c.name for c in self.children if c.proc.poll() is None]
                 raise RuntimeError(f"run exceeded {self.timeout_s:.0f} s; still running: "
                                    f"{', '.join(running)}")
             time.sleep(POLL_S)
         self._check_failures()
+
+    def _lost_vehicles(self) -> None:
+        """The router ended the run without some vehicles (real time: silent past
+        run.vehicle_timeout_s, e.g. a hung autopilot): name them and fail."""
+        running = [c.name for c in self.children if c.proc.poll() is None]
+        try:
+            stats = json.loads((self.run_dir / "raw" / "router.json").read_text())
+            lost = sorted({e["vehicle"] for e in stats.get("lost_vehicles", []) if e["event"] == "lost"})
+        except (OSError, ValueError):
+            lost = []
+        who = f"vehicle(s) {lost} lost (silent past run.vehicle_timeout_s)" if lost else \
+            "the router ended the run"
+        raise RuntimeError(f"{who}; stopped what was still running: {', '.join(running)}")
 
     def _check_failures(self) -> None:
         for c in self.children:

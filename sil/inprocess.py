@@ -115,4 +115,5 @@ def vehicle_records(fcs: dict) -> dict:
         "mavlink_drops": {str(i): {"setpoint_guard": fc.drops} if fc.drops else {}
                           for i, fc in fcs.items()},
         "refused_commands": 0,
+        "lost_vehicles": [],   # real time only (comms/router_process.py)
     }

@@ -79,6 +79,7 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str) -> SimResul
                                         default=0.0)),
         "inbox_drops": _sum_counters(stats[f"autopilot-{i}"]["inbox_dropped"] for i in ids),
         "router_rejected": router["rejected"],
+        "lost_vehicles": router.get("lost_vehicles", []),
     }
     if mode == "realtime" and status == "completed":
         plant_loops = [stats[f"plant-{i}"]["loop"] for i in ids]

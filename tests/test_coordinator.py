@@ -157,3 +157,20 @@ def test_fleet_estimator_hears_non_neighbours():
     c2.advance(DT)
     # but the fleet's L couples 1 to 3: vehicle 1's estimate is pulled up by 3
     assert c2.blocks[1].estimate(1) > 1.0 * DT
+
+
+@pytest.mark.parametrize("mode", ["event", "continuous"])
+def test_a_lost_neighbour_drops_out_of_eq15_and_rejoins_with_its_next_gamma(mode):
+    c = make(1, mode=mode)
+    c.on_gamma(2, 10.0)
+    c.on_gamma(3, 0.0)
+    both = c.correction(0.0)                   # -k_xi (0 - (10 + 0) / 2)
+    c.lose(2)
+    assert c.correction(0.0) == pytest.approx(0.0)          # only 3, at 0: no correction
+    assert both == pytest.approx(0.05 * 5.0)
+    c.lose(3)
+    assert c.correction(4.0) == 0.0                          # nobody left: follow v_bar
+    c.on_gamma(2, 10.0)                                      # heard again: rejoins
+    assert c.correction(0.0) == pytest.approx(0.05 * 10.0)
+    c.lose(99)                                               # not a neighbour: ignored
+    assert c.lost == {3}

@@ -370,3 +370,33 @@ def test_two_lockstep_runs_started_at_once_without_port_options_both_succeed(tmp
     assert bases[0] != bases[1]
     assert (tmp_path / "run1" / "timeseries.csv").read_bytes() == \
         (tmp_path / "run2" / "timeseries.csv").read_bytes()
+
+
+def test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it(tmp_path):
+    """Issue 10 item 5, real time: vehicle 2's autopilot hangs (SIGSTOP). The router
+    declares it lost after run.vehicle_timeout_s, tells vehicle 1 (its neighbour), which
+    coordinates without it; vehicles 1 and 3 finish, the router ends the run, and the
+    harness fails naming vehicle 2, with the run directory and status kept."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+                             "--mode", "realtime", "--out", str(out), "--duration", "20",
+                             "--quiet", "--no-plots", "--set", "run.vehicle_timeout_s=3"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "ready").exists() or len(list((out / "ready").iterdir())) < 7:
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.05)
+        pids = {p.name: int(p.read_text()) for p in (out / "ready").iterdir()}
+        time.sleep(5.0)
+        os.kill(pids["autopilot-2"], signal.SIGSTOP)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1 and "vehicle(s) [2] lost" in err
+    assert _wait_gone(pids.values(), timeout=20) == []
+    status = json.loads((out / "metrics.json").read_text())["status"]
+    assert status.startswith("failed: vehicle(s) [2] lost")
+    assert "router: vehicle 2 lost" in (out / "logs" / "router.log").read_text()
+    assert "neighbour 2 lost" in (out / "logs" / "autopilot-1.log").read_text()
+    assert "neighbour 2 lost" not in (out / "logs" / "autopilot-3.log").read_text()  # not its neighbour

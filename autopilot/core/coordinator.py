@@ -110,6 +110,13 @@ class Coordinator:
                             params.handshake_margin_s)
             for j in self.neighbours}
         self._replies: list[tuple[int, int, float]] = []
+        self.lost: set[int] = set()   # neighbours the router declared silent
+
+    def lose(self, neighbour: int) -> None:
+        """A neighbour went silent: eq. (15) goes on over the others (with none left,
+        v_tilde_d = 0: the target follows v_bar_d alone). It rejoins with its next gamma."""
+        if neighbour in self.neighbours:
+            self.lost.add(neighbour)
 
     def hears(self, sender: int) -> bool:
         """Whether a gamma from ``sender`` is used (fleet blocks use every vehicle's)."""
@@ -117,6 +124,7 @@ class Coordinator:
 
     def on_gamma(self, sender: int, gamma: float) -> None:
         """A neighbour's broadcast gamma arrived (delay protocol ``none``: use it now)."""
+        self.lost.discard(sender)   # heard again: it rejoins
         if sender in self.latest:
             self.latest[sender] = gamma
         for block in self._unique_blocks:
@@ -124,13 +132,16 @@ class Coordinator:
                 block.reset(sender, gamma)
 
     def neighbour_values(self) -> list[float]:
+        live = [j for j in self.neighbours if j not in self.lost]
         if self.params.mode == "continuous":
-            return [self.latest[j] for j in self.neighbours]
-        return [self.blocks[j].estimate(j) for j in self.neighbours]
+            return [self.latest[j] for j in live]
+        return [self.blocks[j].estimate(j) for j in live]
 
     def correction(self, gamma_own: float) -> float:
-        """v_tilde_d of eq. (13) (continuous) or eq. (15) (on estimates) [m/s]."""
-        return correction_speed(gamma_own, self.neighbour_values(), self.params.k_xi)
+        """v_tilde_d of eq. (13) (continuous) or eq. (15) (on estimates) [m/s]; 0 with
+        every neighbour lost."""
+        values = self.neighbour_values()
+        return correction_speed(gamma_own, values, self.params.k_xi) if values else 0.0
 
     def advance(self, dt: float) -> None:
         if self.params.mode != "continuous":
@@ -164,6 +175,7 @@ class Coordinator:
 
     def receive_state(self, sender: int, seq: int, t_send: float, gamma: float,
                       t_now: float) -> None:
+        self.lost.discard(sender)
         if sender not in self.protocols:
             self.on_gamma(sender, gamma)        # protocol none: use it on receipt
             return

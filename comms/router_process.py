@@ -6,6 +6,7 @@ when. The ledger (``router.jsonl``) and counters go to the run directory at the 
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from collections import Counter
@@ -24,6 +25,7 @@ from comms.zenoh_auth import credentials_dir, router_auth
 from runtime.process import Stopped, mark_ready
 
 STALL_S = 30.0
+PROGRESS_S = 0.5   # progress.json at most this often (wall clock)
 
 
 class RouterProcess:
@@ -53,6 +55,7 @@ class RouterProcess:
         self.heard: dict[int, float] = {}         # real time: when each vehicle was last heard
         self.lost: dict[int, float] = {}          # vehicle -> router time it was declared lost
         self.lost_events: list[dict] = []
+        self.last_progress = 0.0
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
 
@@ -84,6 +87,8 @@ class RouterProcess:
 
         self.link.handle_in_callbacks(on_item)
         while not done.is_set():
+            with lock:
+                self.report_progress()
             for datagram, address in self.clock.recv_from(0.5):
                 try:
                     mark = decode_mark(datagram)
@@ -123,11 +128,28 @@ class RouterProcess:
                     self.heard[item[0]] = time.monotonic()
                     self.core.on_payload(*item, round((time.monotonic() - t0) * 1e6))
             self.watch_silence(time.monotonic() - t0)
+            self.report_progress()
             now_us = round((time.monotonic() - t0) * 1e6)
             while (due := channel.next_due_us()) is not None and due <= now_us:
                 self.lateness_s.append((now_us - due) * 1e-6)
                 for dst, out in channel.release(due, now_us * 1e-6):
                     self.link.deliver(dst, out)
+
+    def report_progress(self) -> None:
+        """``<run_dir>/progress.json`` about twice a wall second, for the harness's progress
+        display: the tick every vehicle has reached, messages so far, lost vehicles."""
+        now = time.monotonic()
+        if now - self.last_progress < PROGRESS_S:
+            return
+        self.last_progress = now
+        ready = self.core.ready
+        counts = self.core.channel.counts()
+        state = {"tick": min(ready.values()) if len(ready) == len(self.ids) else 0,
+                 "submitted": counts["messages_submitted"], "delivered": counts["messages_delivered"],
+                 "lost": sorted(self.lost)}
+        tmp = Path(self.run_dir) / "progress.json.tmp"
+        tmp.write_text(json.dumps(state))
+        os.replace(tmp, Path(self.run_dir) / "progress.json")
 
     def watch_silence(self, t_s: float) -> None:
         """Real time: a vehicle silent past vehicle_timeout_s (after it was first heard)

@@ -42,11 +42,23 @@ def resolve_port_base(args, overrides: list[str]) -> list[str]:
 
 
 def simulate(loaded, mode: str, tmp, show: bool):
-    """Run in ``mode``; returns a SimResult. The progress bar is for in-process runs."""
+    """Run in ``mode``; returns a SimResult. ``show``: a progress bar on the terminal."""
     if mode != "inprocess":
         from sil.multiprocess import simulate_processes
         scenario_file = tmp / "scenario.resolved.toml"
-        return simulate_processes(loaded, mode, tmp, scenario_file)
+        if not show:
+            return simulate_processes(loaded, mode, tmp, scenario_file)
+        from tqdm import tqdm
+        scn = loaded.scenario
+        n = round(scn.run.duration_s * scn.run.control_rate_hz)
+        with tqdm(total=n, unit="tick", desc=f"{scn.run.name} ({mode})", leave=False) as bar:
+            def progress(state):   # sim time as ticks, messages, vehicles in trouble
+                bar.update(max(0, state["tick"] - bar.n))
+                trouble = [f"{v} failsafe ({c})" for v, c in sorted(state["failsafe"].items())]
+                trouble += [f"vehicle-{v} lost" for v in state["lost"]]
+                bar.set_postfix_str(f"msgs {state['delivered']}/{state['submitted']}"
+                                    + (f"; {', '.join(trouble)}" if trouble else ""), refresh=False)
+            return simulate_processes(loaded, mode, tmp, scenario_file, progress)
     from sil.inprocess import simulate as simulate_inprocess
     if not show:
         return simulate_inprocess(loaded)

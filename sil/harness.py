@@ -64,8 +64,11 @@ def plan(scenario: Path, run_dir: Path, mode: str, ids) -> list[Child]:
 
 
 class Supervisor:
-    def __init__(self, children: list[Child], run_dir: Path, timeout_s: float):
+    def __init__(self, children: list[Child], run_dir: Path, timeout_s: float, progress=None):
+        """``progress(state)``: called while the run goes with the router's progress.json
+        (tick, messages, lost vehicles) and ``failsafe`` (vehicle -> cause)."""
         self.children, self.run_dir, self.timeout_s = children, run_dir, timeout_s
+        self.progress = progress
 
     def start(self) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -100,8 +103,19 @@ class Supervisor:
                 running = [c.name for c in self.children if c.proc.poll() is None]
                 raise RuntimeError(f"run exceeded {self.timeout_s:.0f} s; still running: "
                                    f"{', '.join(running)}")
+            if self.progress is not None:
+                self._show_progress()
             time.sleep(POLL_S)
         self._check_failures()
+
+    def _show_progress(self) -> None:
+        try:
+            state = json.loads((self.run_dir / "progress.json").read_text())
+        except (OSError, ValueError):   # not written yet, or being replaced
+            return
+        flags = self.run_dir / "failsafe"
+        state["failsafe"] = {p.name: p.read_text() for p in flags.iterdir()} if flags.is_dir() else {}
+        self.progress(state)
 
     def _lost_vehicles(self) -> None:
         """The router ended the run without some vehicles (real time: silent past
@@ -146,11 +160,11 @@ def make_throwaway_keys(run_dir: Path) -> None:
 
 
 def run_children(scenario: Path, run_dir: Path, mode: str, ids, timeout_s: float,
-                 throwaway_keys: bool = False) -> float:
+                 throwaway_keys: bool = False, progress=None) -> float:
     """Run every process of the scenario to completion; return the wall time [s]."""
     if throwaway_keys:
         make_throwaway_keys(run_dir)
-    sup = Supervisor(plan(scenario, run_dir, mode, ids), run_dir, timeout_s)
+    sup = Supervisor(plan(scenario, run_dir, mode, ids), run_dir, timeout_s, progress)
     t0 = time.perf_counter()
     try:
         sup.start()

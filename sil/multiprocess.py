@@ -42,7 +42,7 @@ def merge_rows(run_dir: Path, ids, dt_us: int) -> tuple[Recorder, dict]:
 
 
 def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
-                       scenario_file: Path) -> SimResult:
+                       scenario_file: Path, progress=None) -> SimResult:
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
     dt_us = round(1e6 / scn.run.control_rate_hz)
@@ -50,7 +50,7 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     signing = scn.mavlink.signing
     credentials_dir(loaded, run_dir)   # throwaway Zenoh credentials, before any process starts
     run_children(scenario_file, run_dir, mode, ids, timeout,
-                 throwaway_keys=signing.enabled and signing.generate)
+                 throwaway_keys=signing.enabled and signing.generate, progress=progress)
     return collect(loaded, mode, run_dir, "completed")
 
 
@@ -63,8 +63,9 @@ def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str) -> Si
     try:
         return _collect(run_dir, mode, ids, dt_us, status)
     finally:
-        for name in ("raw", "ready", "keys"):   # made by this run; keys are throwaway
+        for name in ("raw", "ready", "keys", "failsafe"):   # made by this run; keys are throwaway
             shutil.rmtree(run_dir / name, ignore_errors=True)
+        (run_dir / "progress.json").unlink(missing_ok=True)
 
 
 def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str) -> SimResult:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 
 from comms.build import uses_distance
 from comms.mavlink_codec import PLANT_COMPONENT
@@ -101,6 +102,7 @@ class PlantProcess:
         self.last_gcs_poll = 0.0
         self.last_resent_heartbeat = 0.0
         self.last_forward = 0.0
+        self.shown_failsafe: str | None = None
         self.loaded_bring_up_s = scn.ardupilot.bring_up_timeout_s
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
 
@@ -233,6 +235,14 @@ class PlantProcess:
         face = self.face
         if face is None:
             self.fc.state.check(self.now_s())
+            if self.fc.state.failsafe != self.shown_failsafe:   # for the harness's display
+                self.shown_failsafe = self.fc.state.failsafe
+                flag = Path(self.run_dir) / "failsafe" / f"vehicle-{self.vid}"
+                if self.shown_failsafe is None:
+                    flag.unlink(missing_ok=True)
+                else:
+                    flag.parent.mkdir(exist_ok=True)
+                    flag.write_text(self.shown_failsafe)
         elif face.timed_out(self.now_s(), self.fc.state.mode.name == "GUIDED"):
             for name in self.links:
                 self.server.say(name, "warning", TIMEOUT_TEXT)

@@ -400,3 +400,36 @@ def test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it
     assert "router: vehicle 2 lost" in (out / "logs" / "router.log").read_text()
     assert "neighbour 2 lost" in (out / "logs" / "autopilot-1.log").read_text()
     assert "neighbour 2 lost" not in (out / "logs" / "autopilot-3.log").read_text()  # not its neighbour
+
+
+def test_progress_on_a_terminal_and_silence_otherwise(tmp_path):
+    """Issue 12 item 4: a lockstep run shows its progress (ticks, messages) on a terminal
+    and prints nothing of it when stderr is not one."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))   # 120 columns
+    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+                             "--out", str(tmp_path / "tty"), "--duration", "1500", "--no-plots"],
+                            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=slave)
+    os.close(slave)
+    seen, deadline = b"", time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:           # the child closed the terminal
+            break
+        if not chunk:
+            break
+        seen += chunk
+    proc.wait(timeout=60)
+    os.close(master)
+    assert proc.returncode == 0
+    assert b"tick/s" in seen and b"msgs " in seen
+    quiet = subprocess.run([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO), "--out",
+                            str(tmp_path / "pipe"), "--duration", "20", "--no-plots"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert quiet.returncode == 0 and "tick/s" not in quiet.stderr and quiet.stderr == ""

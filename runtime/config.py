@@ -12,21 +12,14 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
+# the sections live in three modules; Scenario (here) assembles them
+from runtime.config_base import Edge, NonNeg, Pair, Pos, PosPair, Section
+from runtime.config_channel import ChannelCfg
+from runtime.config_vehicle import ArdupilotCfg, FirmwareCfg, MavlinkCfg, ZenohCfg
 from runtime.errors import ConfigError
 from runtime.vehicle import VehicleParams, load_vehicle
-
-Pos = Annotated[float, Field(gt=0)]
-NonNeg = Annotated[float, Field(ge=0)]
-# TOML arrays are lists; strict mode would refuse them as tuples.
-Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
-PosPair = Annotated[list[Pos], Field(min_length=2, max_length=2)]
-Edge = Annotated[list[int], Field(min_length=2, max_length=2)]
-
-
-class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class RunCfg(Section):
@@ -150,176 +143,6 @@ class EndpointsCfg(Section):
     # a ground station's MAVLink endpoint, "udp:HOST:PORT" (or "HOST:PORT"): every vehicle
     # sends its telemetry there and listens for the GCS's replies on the socket it sends from
     gcs: Annotated[str, Field(pattern=r"^$|^(udp:)?[A-Za-z0-9_.-]+:[0-9]{1,5}$")] = ""
-
-
-class SigningCfg(Section):
-    """MAVLink 2 signing per link. Key files hold 64 hex digits or a passphrase (key =
-    sha256 of it, as MAVProxy derives it); never put a key in the scenario itself.
-    ``generate = true`` makes throwaway keys in the run directory (SIL runs only)."""
-
-    enabled: bool = False
-    companion_key_file: str = ""   # autopilot <-> vehicle; relative to the scenario file
-    gcs_key_file: str = ""         # vehicle <-> ground station ("" = GCS link unsigned)
-    generate: bool = False
-
-
-class MavlinkCfg(Section):
-    vehicle_type: Literal["submarine", "surface_boat"] = "submarine"  # HEARTBEAT MAV_TYPE
-    heartbeat_hz: Annotated[float, Field(ge=0.5, le=10)] = 1.0
-    telemetry_hz: Annotated[float, Field(gt=0, le=50)] = 2.0  # GLOBAL_POSITION_INT, ATTITUDE, NAMED_VALUE_FLOAT
-    signing: SigningCfg = SigningCfg()
-    origin_lat_deg: Annotated[float, Field(ge=-89, le=89)] = 38.6936   # local NED origin
-    origin_lon_deg: Annotated[float, Field(ge=-180, le=180)] = -9.2080
-    origin_alt_m: float = 0.0
-    tlog_epoch_s: Annotated[int, Field(ge=0)] = 1_767_225_600  # tlog time = this + sim time (2026-01-01)
-
-
-class FirmwareCfg(Section):
-    """The SIL vehicle's flight controller (sil/flight_controller.py): the start values of
-    its parameters FS_SP_TIMEOUT, FS_HB_TIMEOUT, FS_ACTION, SP_U_MAX, SP_R_MAX,
-    SP_MAX_AHEAD, SP_MAX_AGE, and its ground-station telemetry rates (TEL_*_HZ).
-    1 s without a setpoint is 10 missed control periods (PX4's COM_OF_LOSS_T is 1 s,
-    ArduPilot Rover stops after 3 s); 3 s without a companion HEARTBEAT is 3 missed."""
-
-    setpoint_timeout_s: Annotated[float, Field(ge=0.2, le=60)] = 1.0
-    heartbeat_timeout_s: Annotated[float, Field(ge=1.0, le=60)] = 3.0
-    failsafe_action: Literal["hold", "disarm"] = "hold"
-    # setpoints beyond these are dropped; the paper scenarios need at most 2.35 m/s, 0.55 rad/s
-    setpoint_max_surge_mps: Annotated[float, Field(ge=0.1, le=20)] = 5.0
-    setpoint_max_yaw_rate_rps: Annotated[float, Field(ge=0.01, le=10)] = 2.0
-    setpoint_max_ahead_s: Annotated[float, Field(ge=0, le=10)] = 0.5
-    setpoint_max_age_s: Annotated[float, Field(ge=0.05, le=60)] = 1.0
-
-
-class ZenohCfg(Section):
-    """Authentication of every Zenoh session (comms/zenoh_auth.py). "generate": throwaway
-    credentials in ``<run_dir>/keys/zenoh`` for a SIL run (made by the harness, or by the
-    first node started by hand with that run directory); "files": ``credentials_dir``
-    (relative to the scenario) holds ``users.txt`` and one ``<user>.cred`` per process,
-    for a deployment; "off": no authentication (anyone on the network may join)."""
-
-    auth: Literal["generate", "files", "off"] = "generate"
-    credentials_dir: str = ""
-
-
-class ArdupilotCfg(Section):
-    """Driving ArduPilot Rover boats (profile "ardupilot"). The autopilot side: how old the
-    vehicle's state may be before it stops commanding, the rate it asks its streams at,
-    where the surge through the water comes from, how long the start may take. The
-    SIL plant's ArduPilot face: when it lets itself be armed and put in GUIDED (seconds
-    after boot), and its WP_SPEED."""
-
-    state_max_age_s: Annotated[float, Field(gt=0, le=10)] = 0.5
-    stream_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
-    # "estimate": heading-projection of (ground velocity - current estimate);
-    # "measured": VFR_HUD.airspeed (a boat with a water-speed sensor)
-    water_speed: Literal["estimate", "measured"] = "estimate"
-    bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
-    face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
-    face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0
-    face_wp_speed_mps: Annotated[float, Field(gt=0, le=20)] = 2.0
-
-
-class FixedDelayCfg(Section):
-    model: Literal["fixed"] = "fixed"
-    value_s: Annotated[float, Field(ge=0, le=600)] = 0.0
-
-
-class UniformDelayCfg(Section):
-    model: Literal["uniform"]
-    low_s: Annotated[float, Field(ge=0, le=600)]
-    high_s: Annotated[float, Field(ge=0, le=600)]
-
-    @model_validator(mode="after")
-    def _order(self):
-        if self.high_s < self.low_s:
-            raise ValueError(f"uniform delay: high_s = {self.high_s} must be >= low_s = {self.low_s}")
-        return self
-
-
-class TruncatedNormalDelayCfg(Section):
-    model: Literal["truncated_normal"]
-    mean_s: Annotated[float, Field(ge=0, le=600)]
-    std_s: Annotated[float, Field(gt=0, le=600)]
-    low_s: Annotated[float, Field(ge=0, le=600)] = 0.0
-    high_s: Annotated[float, Field(ge=0, le=600)] = 600.0
-
-    @model_validator(mode="after")
-    def _order(self):
-        if not self.low_s <= self.mean_s <= self.high_s:
-            raise ValueError(f"truncated_normal delay: need low_s <= mean_s <= high_s, got "
-                             f"{self.low_s} <= {self.mean_s} <= {self.high_s}")
-        return self
-
-
-class DistanceDelayCfg(Section):
-    model: Literal["distance"]
-    base_s: Annotated[float, Field(ge=0, le=600)] = 0.0       # modem latency
-    sound_speed_mps: Annotated[float, Field(gt=100, le=2000)] = 1500.0
-
-
-DelayCfg = Annotated[FixedDelayCfg | UniformDelayCfg | TruncatedNormalDelayCfg | DistanceDelayCfg,
-                     Field(discriminator="model")]
-
-
-class DelayPieceCfg(Section):
-    from_s: Annotated[float, Field(ge=0)]
-    delay: DelayCfg
-
-
-class NoLossCfg(Section):
-    model: Literal["none"] = "none"
-
-
-class BernoulliLossCfg(Section):
-    model: Literal["bernoulli"]
-    p: Annotated[float, Field(ge=0, le=1)]
-
-
-class GilbertElliottLossCfg(Section):
-    model: Literal["gilbert_elliott"]
-    p_gb: Annotated[float, Field(gt=0, le=1)]   # Good -> Bad per message
-    p_bg: Annotated[float, Field(gt=0, le=1)]   # Bad -> Good per message
-    loss_good: Annotated[float, Field(ge=0, le=1)] = 0.0
-    loss_bad: Annotated[float, Field(ge=0, le=1)] = 1.0
-
-
-LossCfg = Annotated[NoLossCfg | BernoulliLossCfg | GilbertElliottLossCfg,
-                    Field(discriminator="model")]
-Outage = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
-
-
-class LinkImpairmentsCfg(Section):
-    """What the router does to every message on a directed link."""
-
-    delay: DelayCfg = FixedDelayCfg()
-    delay_schedule: list[DelayPieceCfg] = []   # if given: delay by time, replaces ``delay``
-    loss: LossCfg = NoLossCfg()
-    outages: list[Outage] = []                 # [[start_s, end_s], ...] nothing passes
-    max_rate_hz: Annotated[float, Field(gt=0, le=1000)] | None = None
-
-    @model_validator(mode="after")
-    def _checks(self):
-        if self.delay_schedule and self.delay_schedule[0].from_s != 0.0:
-            raise ValueError("delay_schedule: the first piece must start at from_s = 0")
-        starts = [p.from_s for p in self.delay_schedule]
-        if starts != sorted(starts):
-            raise ValueError(f"delay_schedule: from_s values {starts} must increase")
-        for a, b in self.outages:
-            if b <= a:
-                raise ValueError(f"outages: [{a}, {b}] must end after it starts")
-        return self
-
-
-class LinkOverrideCfg(LinkImpairmentsCfg):
-    src: Annotated[int, Field(ge=1, le=255)]
-    dst: Annotated[int, Field(ge=1, le=255)]
-
-
-class ChannelCfg(LinkImpairmentsCfg):
-    """Defaults for every directed link, then per-link overrides (asymmetric links)."""
-
-    links: list[LinkOverrideCfg] = []
 
 
 class Scenario(Section):

@@ -45,7 +45,6 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
                        scenario_file: Path, progress=None) -> SimResult:
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
-    dt_us = round(1e6 / scn.run.control_rate_hz)
     timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run.duration_s
     signing = scn.mavlink.signing
     credentials_dir(loaded, run_dir)   # throwaway Zenoh credentials, before any process starts

@@ -1,0 +1,18 @@
+"""The base of every scenario section: strict, frozen, no unknown keys, no NaN/inf; and
+the field types the sections share (runtime/config.py uses them)."""
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+# TOML arrays are lists; strict mode would refuse them as tuples.
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+PosPair = Annotated[list[Pos], Field(min_length=2, max_length=2)]
+Edge = Annotated[list[int], Field(min_length=2, max_length=2)]
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)

@@ -1,0 +1,77 @@
+"""Scenario sections of the vehicles' MAVLink side: signing, the SIL flight controller
+([firmware]), Zenoh authentication ([zenoh]) and the ArduPilot profile ([ardupilot])."""
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from runtime.config_base import Section
+
+
+class SigningCfg(Section):
+    """MAVLink 2 signing per link. Key files hold 64 hex digits or a passphrase (key =
+    sha256 of it, as MAVProxy derives it); never put a key in the scenario itself.
+    ``generate = true`` makes throwaway keys in the run directory (SIL runs only)."""
+
+    enabled: bool = False
+    companion_key_file: str = ""   # autopilot <-> vehicle; relative to the scenario file
+    gcs_key_file: str = ""         # vehicle <-> ground station ("" = GCS link unsigned)
+    generate: bool = False
+
+
+class MavlinkCfg(Section):
+    vehicle_type: Literal["submarine", "surface_boat"] = "submarine"  # HEARTBEAT MAV_TYPE
+    heartbeat_hz: Annotated[float, Field(ge=0.5, le=10)] = 1.0
+    telemetry_hz: Annotated[float, Field(gt=0, le=50)] = 2.0  # GLOBAL_POSITION_INT, ATTITUDE, NAMED_VALUE_FLOAT
+    signing: SigningCfg = SigningCfg()
+    origin_lat_deg: Annotated[float, Field(ge=-89, le=89)] = 38.6936   # local NED origin
+    origin_lon_deg: Annotated[float, Field(ge=-180, le=180)] = -9.2080
+    origin_alt_m: float = 0.0
+    tlog_epoch_s: Annotated[int, Field(ge=0)] = 1_767_225_600  # tlog time = this + sim time (2026-01-01)
+
+
+class FirmwareCfg(Section):
+    """The SIL vehicle's flight controller (sil/flight_controller.py): the start values of
+    its parameters FS_SP_TIMEOUT, FS_HB_TIMEOUT, FS_ACTION, SP_U_MAX, SP_R_MAX,
+    SP_MAX_AHEAD, SP_MAX_AGE, and its ground-station telemetry rates (TEL_*_HZ).
+    1 s without a setpoint is 10 missed control periods (PX4's COM_OF_LOSS_T is 1 s,
+    ArduPilot Rover stops after 3 s); 3 s without a companion HEARTBEAT is 3 missed."""
+
+    setpoint_timeout_s: Annotated[float, Field(ge=0.2, le=60)] = 1.0
+    heartbeat_timeout_s: Annotated[float, Field(ge=1.0, le=60)] = 3.0
+    failsafe_action: Literal["hold", "disarm"] = "hold"
+    # setpoints beyond these are dropped; the paper scenarios need at most 2.35 m/s, 0.55 rad/s
+    setpoint_max_surge_mps: Annotated[float, Field(ge=0.1, le=20)] = 5.0
+    setpoint_max_yaw_rate_rps: Annotated[float, Field(ge=0.01, le=10)] = 2.0
+    setpoint_max_ahead_s: Annotated[float, Field(ge=0, le=10)] = 0.5
+    setpoint_max_age_s: Annotated[float, Field(ge=0.05, le=60)] = 1.0
+
+
+class ZenohCfg(Section):
+    """Authentication of every Zenoh session (comms/zenoh_auth.py). "generate": throwaway
+    credentials in ``<run_dir>/keys/zenoh`` for a SIL run (made by the harness, or by the
+    first node started by hand with that run directory); "files": ``credentials_dir``
+    (relative to the scenario) holds ``users.txt`` and one ``<user>.cred`` per process,
+    for a deployment; "off": no authentication (anyone on the network may join)."""
+
+    auth: Literal["generate", "files", "off"] = "generate"
+    credentials_dir: str = ""
+
+
+class ArdupilotCfg(Section):
+    """Driving ArduPilot Rover boats (profile "ardupilot"). The autopilot side: how old the
+    vehicle's state may be before it stops commanding, the rate it asks its streams at,
+    where the surge through the water comes from, how long the start may take. The
+    SIL plant's ArduPilot face: when it lets itself be armed and put in GUIDED (seconds
+    after boot), and its WP_SPEED."""
+
+    state_max_age_s: Annotated[float, Field(gt=0, le=10)] = 0.5
+    stream_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
+    # "estimate": heading-projection of (ground velocity - current estimate);
+    # "measured": VFR_HUD.airspeed (a boat with a water-speed sensor)
+    water_speed: Literal["estimate", "measured"] = "estimate"
+    bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
+    face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
+    face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0
+    face_wp_speed_mps: Annotated[float, Field(gt=0, le=20)] = 2.0

@@ -65,3 +65,25 @@ def test_a_vehicle_puts_only_on_its_tx_and_reads_only_its_rx(star):
         raw.close()
         for link in (v1, v2, impostor):
             link.close()
+
+
+@pytest.mark.parametrize("content", [None, "", "vehicle-2:secret\n", "no colon here\n", "vehicle-1:\n"])
+def test_a_bad_credentials_file_is_a_clear_error_that_never_shows_a_password(tmp_path, content):
+    from comms.zenoh_auth import CredentialsError, credential
+    if content is not None:
+        (tmp_path / "vehicle-1.cred").write_text(content)
+    with pytest.raises(CredentialsError) as err:
+        credential(tmp_path, "vehicle-1")
+    assert "vehicle-1.cred" in str(err.value) and "secret" not in str(err.value)
+
+
+def test_generated_credentials_are_private_and_never_overwritten(tmp_path):
+    generate(tmp_path / "c", [1, 2])
+    before = (tmp_path / "c" / "users.txt").read_text()
+    generate(tmp_path / "c", [1, 2])                        # a second node: same files
+    assert (tmp_path / "c" / "users.txt").read_text() == before
+    for p in (tmp_path / "c").iterdir():
+        if p.is_file() and p.stat().st_size:
+            assert p.stat().st_mode & 0o077 == 0
+    with pytest.raises(Exception):
+        router_auth(tmp_path / "missing", FLEET, [1, 2])

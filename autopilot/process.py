@@ -29,7 +29,7 @@ from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
 from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
                                router_clock_address, router_endpoint)
-from runtime.node_io import Stalled, cpu_times, write_rows
+from runtime.node_io import RowLog, Stalled, cpu_times
 from runtime.process import Stopped, mark_ready
 from runtime.signals import Measurement, Setpoint
 
@@ -83,8 +83,8 @@ class AutopilotProcess:
                                auth=node_auth(loaded, run_dir, f"vehicle-{vehicle_id}"))
         others = [v.id for v in scn.vehicles if v.id != vehicle_id]
         self.filter = InboxFilter(vehicle_id, others, self.node.cfg.gamma0, scn.max_gamma_rate_mps())
-        self.rows: list[tuple] = []
-        self.estimates: list[tuple] = []
+        self.rows = RowLog(run_dir, f"autopilot-{vehicle_id}")      # (tick, *telemetry)
+        self.estimates = RowLog(run_dir, f"estimates-{vehicle_id}")  # (tick, j, own, other)
         self.arrived: list[GammaMessage | None] = []  # rx payloads not yet taken (None: dropped)
         self.taken = 0                                # rx payloads handed to ticks so far
         self.release_counts: dict[int, int] = {}      # tick -> rx payloads due by then (RELEASE)
@@ -180,8 +180,7 @@ class AutopilotProcess:
             self.last_setpoint = codec.encode_setpoint(sp, self.vid)
             self.port.send(self.last_setpoint)
         self.rows.append((k, *telemetry))
-        self.estimates += [(k, nb, own, other)
-                           for nb, own, other in self.node.estimates]
+        self.estimates.extend((k, nb, own, other) for nb, own, other in self.node.estimates)
         if k % self.hb_every == 0:
             self.port.send(self.heartbeat_packet())
         if k % self.tel_every == 0:
@@ -325,8 +324,8 @@ class AutopilotProcess:
                  "link": self.port.counters(), "loop": loop_stats,
                  "bus": {"sent": self.bus.sent, "received": self.bus.received,
                          "dropped": dict(self.bus.dropped)}}
-        write_rows(self.run_dir, f"autopilot-{self.vid}", self.rows, stats)
-        write_rows(self.run_dir, f"estimates-{self.vid}", self.estimates, {})
+        self.rows.close(stats)
+        self.estimates.close({})
 
     def close(self) -> None:
         self.bus.close()

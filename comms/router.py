@@ -26,6 +26,9 @@ class Release(NamedTuple):
     marks: list     # (destination id, ClockMark RELEASE)
 
 
+READY_AHEAD_US = 10_000_000   # real time: how far a READY may run ahead of the router's clock
+
+
 def _nothing() -> Release:
     return Release([], [])
 
@@ -92,6 +95,11 @@ class RouterCore:
             return self._unhold(vehicle_id)
         if msg.kind == READY and msg.sender == vehicle_id:   # not counted: may be repeated
             if now_us is not None:
+                # progress no vehicle can have made yet (its clock started with ours,
+                # give or take the start-up) is a forgery or a bug: it cannot end the run
+                if msg.seq * self.dt_us > now_us + READY_AHEAD_US:
+                    self.rejected["future_ready"] += 1
+                    return _nothing()
                 self.ready[vehicle_id] = max(msg.seq, self.ready.get(vehicle_id, -1))
                 return _nothing()
             self.fenced.add(vehicle_id)

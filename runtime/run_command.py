@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 
@@ -41,16 +42,16 @@ def resolve_port_base(args, overrides: list[str]) -> list[str]:
     return overrides + [f"endpoints.base_port={args.port_base}"]
 
 
-def simulate(loaded, mode: str, tmp, show: bool):
-    """Run in ``mode``; returns a SimResult. ``show``: a progress bar on the terminal."""
+def simulate(loaded, mode: str, out, show: bool, recorder):
+    """Run in ``mode`` into ``recorder``; returns a SimResult. ``show``: a progress bar."""
+    scn = loaded.scenario
+    n = round(scn.run.duration_s * scn.run.control_rate_hz)
     if mode != "inprocess":
         from sil.multiprocess import simulate_processes
-        scenario_file = tmp / "scenario.resolved.toml"
+        scenario_file = out / "scenario.resolved.toml"
         if not show:
-            return simulate_processes(loaded, mode, tmp, scenario_file)
+            return simulate_processes(loaded, mode, out, scenario_file, recorder=recorder)
         from tqdm import tqdm
-        scn = loaded.scenario
-        n = round(scn.run.duration_s * scn.run.control_rate_hz)
         with tqdm(total=n, unit="tick", desc=f"{scn.run.name} ({mode})", leave=False) as bar:
             def progress(state):   # sim time as ticks, messages, vehicles in trouble
                 bar.update(max(0, state["tick"] - bar.n))
@@ -58,20 +59,19 @@ def simulate(loaded, mode: str, tmp, show: bool):
                 trouble += [f"vehicle-{v} lost" for v in state["lost"]]
                 bar.set_postfix_str(f"msgs {state['delivered']}/{state['submitted']}"
                                     + (f"; {', '.join(trouble)}" if trouble else ""), refresh=False)
-            return simulate_processes(loaded, mode, tmp, scenario_file, progress)
+            return simulate_processes(loaded, mode, out, scenario_file, progress, recorder)
     from sil.inprocess import simulate as simulate_inprocess
     if not show:
-        return simulate_inprocess(loaded)
+        return simulate_inprocess(loaded, recorder=recorder)
     from tqdm import tqdm
-    n = round(loaded.scenario.run.duration_s * loaded.scenario.run.control_rate_hz)
-    with tqdm(total=n, unit="tick", desc=loaded.scenario.run.name, leave=False) as bar:
-        return simulate_inprocess(loaded, lambda k: bar.update(k - bar.n))
+    with tqdm(total=n, unit="tick", desc=scn.run.name, leave=False) as bar:
+        return simulate_inprocess(loaded, lambda k: bar.update(k - bar.n), recorder)
 
 
 def run_command(args) -> int:
     """Exit status: 0 completed, 130 interrupted, 1 failed; the run directory is written
     in every case, with metrics.json ``status`` saying which."""
-    from sil.outputs import default_out_dir, prepare_out_dir
+    from sil.outputs import default_out_dir, prepare_out_dir, write_status
 
     signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
@@ -88,19 +88,23 @@ def run_command(args) -> int:
               f"({1 + 2 * len(scn.vehicles)} processes)...", file=sys.stderr)
     with (out / "scenario.resolved.toml").open("wb") as f:
         tomli_w.dump(loaded.resolved_dict(), f)
-    error = None
+    write_status(out, {"status": "running", "pid": os.getpid(), "mode": args.mode,
+                       "seed": scn.run.seed})   # stays so only if this process is killed
+    error, rec = None, writer(out, loaded)
     try:
-        result = simulate(loaded, args.mode, out, show)
+        result = simulate(loaded, args.mode, out, show, rec)
     except KeyboardInterrupt:
-        result = salvage(loaded, args.mode, out, "interrupted")
+        result = salvage(loaded, args.mode, out, "interrupted", rec)
     except RuntimeError as exc:      # a child failed, or the run did not start or end
         error = exc
-        result = salvage(loaded, args.mode, out, "failed: " + str(exc).splitlines()[0])
+        result = salvage(loaded, args.mode, out, "failed: " + str(exc).splitlines()[0], rec)
     metrics = write_outputs(out, loaded, result, args)
     if result.status == "interrupted":
         print(f"cpf: interrupted at sim time {metrics['sim_time_s']:g} s; every process it "
               f"started has been stopped; what was recorded is in {out}", file=sys.stderr)
         return 130
+    if error is None and result.status.startswith("failed"):
+        error = result.status.removeprefix("failed: ")
     if error is not None:
         print(f"cpf: error: {error}\ncpf: what was recorded is in {out}", file=sys.stderr)
         return 1
@@ -113,45 +117,50 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def salvage(loaded, mode: str, out, status: str):
-    """The SimResult of a run that did not complete: whatever its processes wrote."""
+def writer(out, loaded):
+    """The streaming recorder of a run at ``out`` (sil/run_writer.py)."""
+    from sil.run_writer import RunWriter
+    scn = loaded.scenario
+    return RunWriter(out, loaded, round(scn.run.duration_s * scn.run.control_rate_hz))
+
+
+def salvage(loaded, mode: str, out, status: str, rec):
+    """The SimResult of a run that did not complete: whatever its processes wrote,
+    merged into ``rec`` (an in-process run's rows are in ``rec`` already)."""
     from sil.inprocess import SimResult
-    from sil.record import Recorder
     if mode != "inprocess":
         from sil.multiprocess import collect
         try:
-            return collect(loaded, mode, out, status)
+            return collect(loaded, mode, out, status, rec)
         except (OSError, ValueError, KeyError):   # a process left nothing readable
             pass
-    return SimResult(Recorder(), 0.0, 0.0, 0, 0, status=status)
+    return SimResult(rec, 0.0, rec.whole_ticks(len(loaded.scenario.vehicles)) /
+                     loaded.scenario.run.control_rate_hz, 0, 0, status=status)
 
 
 def write_outputs(out, loaded, result, args) -> dict:
-    """timeseries, estimates, ledger, metrics (with status) and plots of ``result``."""
-    from sil.metrics import estimator_desync
-    from sil.outputs import analyse, write_run, write_status
+    """Finish the streamed timeseries and estimates; ledger, metrics (with status) and
+    plots of ``result``."""
+    from sil.outputs import run_metrics, write_plots, write_status
     base = {"status": result.status, "sim_time_s": result.sim_time_s, "mode": args.mode,
             "seed": loaded.scenario.run.seed}
     if result.channel is not None:
         with (out / "router.jsonl").open("w") as f:
             for rec in result.channel.sorted_ledger():
                 f.write(json.dumps(rec.as_dict()) + "\n")
-    result.recorder.write_estimates_csv(out / "estimates.csv")
-    if not result.recorder.rows:
-        result.recorder.write_csv(out / "timeseries.csv")
+    reductions = result.recorder.finish()
+    if not reductions:
         write_status(out, base)
         return base
-    v, derived, metrics = analyse(
-        loaded, result.recorder.columns(), mode=args.mode,
-        wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
-        saturated_steps=result.saturated_steps, plant_steps=result.plant_steps)
+    metrics = run_metrics(loaded, reductions, mode=args.mode, wall_time_s=result.wall_time_s,
+                          sim_time_s=result.sim_time_s, saturated_steps=result.saturated_steps,
+                          plant_steps=result.plant_steps)
     metrics.update(result.message_counts)
-    metrics.update(estimator_desync(result.recorder.estimates))
     metrics.update(result.extra)
     metrics.update(base)
-    plots = not args.no_plots and result.status == "completed"
-    write_run(out, loaded, result.recorder, metrics, v, derived, plots=plots)
-    if plots:
+    write_status(out, metrics)
+    if not args.no_plots and result.status == "completed":
+        write_plots(out, loaded, result.recorder.stats)
         from sil.plot_links import plot_links
         ledger = [json.loads(line) for line in (out / "router.jsonl").read_text().splitlines()]
         plot_links(out / "plots" / "links.png", ledger, f"{loaded.scenario.run.name}: link events")

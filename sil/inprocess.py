@@ -34,8 +34,10 @@ class SimResult:
     status: str = "completed"                            # or "interrupted", "failed: <why>"
 
 
-def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
-    """Run the scenario to its duration; ``progress(ticks_done)`` is called now and then."""
+def simulate(loaded: LoadedScenario, progress=None, recorder=None) -> SimResult:
+    """Run the scenario to its duration; ``progress(ticks_done)`` is called now and then.
+    ``recorder``: where the rows go, a ``Recorder`` in memory (default) or a
+    ``sil.run_writer.RunWriter`` streaming to the run directory."""
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
     plants = {i: plant_node(loaded, i) for i in ids}
@@ -52,7 +54,7 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
                       {v.id: v.initial.gamma_m for v in scn.vehicles}, scn.max_gamma_rate_mps())
     dt_us = control_period_us(scn)
     n_ticks = round(scn.run.duration_s * 1e6 / dt_us)
-    rec = Recorder()
+    rec = Recorder() if recorder is None else recorder
     # Measurements and setpoints pass through MAVLink's float32 rounding, as on the wire.
     meas = {i: quantize_measurement(plants[i].measurement()) for i in ids}
     setpoints = {}
@@ -68,7 +70,7 @@ def simulate(loaded: LoadedScenario, progress=None) -> SimResult:
     wall = time.perf_counter() - wall0
     if progress is not None and status == "completed":
         progress(n_ticks)
-    return SimResult(rec, wall, len(rec.rows) // len(ids) * dt_us * 1e-6,
+    return SimResult(rec, wall, rec.whole_ticks(len(ids)) * dt_us * 1e-6,
                      sum(p.steps for p in plants.values()),
                      sum(p.saturated_steps for p in plants.values()),
                      bus.channel.counts(), {"inbox_drops": bus.drops(), "processes": 1,

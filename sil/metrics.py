@@ -9,8 +9,12 @@ Definitions (paper Sec. 6 and the issue):
 - path-following error ||e - delta||, e = R(psi)'(p - p_d(gamma)) from the true pose.
 - coordination error max_i |xi_i|, xi = L gamma (eq. 12).
 - "final" numbers: mean over the last 10 % of the run.
+The run-level reductions (sums, the final window, broadcast counts) are in
+``sil/run_stats.py``, chunk by chunk; the estimator desync is here.
 """
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 
@@ -37,14 +41,17 @@ def nearest_centre_point(centroid: np.ndarray, gamma_mean: np.ndarray, g: np.nda
     return idx[np.arange(len(idx)), np.argmin(d2, axis=1)]
 
 
-def derived_series(v: dict[str, np.ndarray], ids, offsets, centre, delta, edges):
+def derived_series(v: dict[str, np.ndarray], ids, offsets, centre, delta, edges,
+                   samples=None, laplacian=None):
     """Per-tick arrays (T,) or (T, n) the metrics and the plots are made of.
 
     ``v`` maps column names to arrays of shape (T, n): one column per vehicle in ``ids``.
+    ``samples`` (``centre_samples(centre)``) and ``laplacian`` may be passed precomputed
+    (sil/run_stats.py calls this once per chunk of ticks).
     """
     px, py, psi = v["x_m"], v["y_m"], v["psi_rad"]
     d = np.asarray([offsets[i] for i in ids], dtype=float)
-    g, pts = centre_samples(centre)
+    g, pts = centre_samples(centre) if samples is None else samples
     centroid = np.stack([px.mean(axis=1), py.mean(axis=1)], axis=1)
     k = nearest_centre_point(centroid, v["gamma"].mean(axis=1), g, pts)
     nx, ny = -pts[k, 3], pts[k, 2]           # n = t turned +90 deg (to starboard)
@@ -56,7 +63,7 @@ def derived_series(v: dict[str, np.ndarray], ids, offsets, centre, delta, edges)
     ey = -np.sin(psi) * dx + np.cos(psi) * dy
     pf_error = np.hypot(ex - delta, ey)
     distance = np.hypot(dx, dy)
-    lap = normalized_laplacian(ids, [tuple(e) for e in edges])
+    lap = normalized_laplacian(ids, [tuple(e) for e in edges]) if laplacian is None else laplacian
     xi = v["gamma"] @ lap.T
     gamma_mean = v["gamma"].mean(axis=1)
     turn = np.array([centre.curvature(x) != 0.0 for x in gamma_mean])
@@ -64,56 +71,100 @@ def derived_series(v: dict[str, np.ndarray], ids, offsets, centre, delta, edges)
             "xi": xi, "turn": turn}
 
 
-def compute_metrics(v, derived, t, dt, current, seed, mode, wall_time_s, sim_time_s,
-                    saturated_steps, plant_steps, ids) -> dict:
-    T = len(t)
-    last = slice(T - max(1, T // 10), T)
-    vc_err = np.hypot(v["vc_hat_x_mps"] - current[0], v["vc_hat_y_mps"] - current[1])
-    sent = v["broadcast"] > 0.5
-    fleet_sent = sent.sum(axis=1)
-    after = t >= 60.0
-    turn, straight = derived["turn"] & after, ~derived["turn"] & after
-    f = derived["formation_error"]
-
-    def rate(mask):
-        return float(fleet_sent[mask].sum() / (mask.sum() * dt)) if mask.any() else 0.0
-
-    return {
-        "sim_time_s": float(sim_time_s),
-        "wall_time_s": float(wall_time_s),
-        "realtime_factor": float(sim_time_s / wall_time_s) if wall_time_s > 0 else None,
-        "seed": int(seed),
-        "mode": mode,
-        "formation_error_rms_m": float(np.sqrt(np.mean(f ** 2))),
-        "formation_error_final_m": float(f[last].mean()),
-        "pf_error_final_m": float(derived["pf_error"][last].mean()),
-        "pf_distance_sum_rms_m": float(np.sqrt(np.mean(derived["distance"].sum(axis=1) ** 2))),
-        "coordination_error_final": float(np.abs(derived["xi"][last]).max(axis=1).mean()),
-        "current_error_final_mps": float(vc_err[last].mean()),
-        "broadcasts_total": int(sent.sum()),
-        "broadcasts": {str(i): int(sent[:, k].sum()) for k, i in enumerate(ids)},
-        "broadcasts_first_60s": int(fleet_sent[~after].sum()),
-        "broadcast_rate_turn_hz": rate(turn),
-        "broadcast_rate_straight_hz": rate(straight),
-        "saturation_fraction": float(saturated_steps / plant_steps) if plant_steps else 0.0,
-    }
-
-
 def estimator_desync(estimates) -> dict:
     """``estimator_desync_max`` and its 99th percentile over link-ticks (see below)."""
-    values = _desync_values(estimates)
-    if not values:
-        return {"estimator_desync_max": 0.0, "estimator_desync_p99": 0.0}
-    arr = np.sort(np.asarray(values))
-    return {"estimator_desync_max": float(arr[-1]),
-            "estimator_desync_p99": float(arr[min(len(arr) - 1, int(0.99 * len(arr)))])}
+    stats = DesyncStats()
+    stats.add(estimates)
+    return stats.result()
 
 
 def estimator_desync_max(estimates) -> float:
     return estimator_desync(estimates)["estimator_desync_max"]
 
 
-def _desync_values(estimates) -> list[float]:
+def order_statistic(values: np.ndarray, k: int, bins: int = 4096) -> float:
+    """The k-th smallest (0-based) of ``values`` (a possibly disk-backed array), reading
+    it in slices (histogram refinement), so memory stays bounded for any length."""
+    step = 1 << 20
+
+    def inside(lo, hi):   # slices of the values in [lo, hi]
+        for a in range(0, len(values), step):
+            v = np.asarray(values[a:a + step])
+            yield v[(v >= lo) & (v <= hi)]
+
+    lo, hi, below = float(values.min()), float(values.max()), 0   # below: values < lo
+    while lo != hi:
+        if sum(len(v) for v in inside(lo, hi)) <= 1 << 16:   # few left: exact at once
+            return float(np.partition(np.concatenate(list(inside(lo, hi))), k - below)[k - below])
+        counts = sum(np.histogram(v, bins=bins, range=(lo, hi))[0] for v in inside(lo, hi))
+        cum = np.cumsum(counts)
+        b = int(np.searchsorted(cum, k - below, side="right"))
+        below += int(cum[b - 1]) if b > 0 else 0
+        edges = np.linspace(lo, hi, bins + 1)
+        top = edges[b + 1] if b == bins - 1 else np.nextafter(edges[b + 1], -np.inf)
+        chosen = [v for v in inside(edges[b], top) if len(v)]   # tighten to the bin's values
+        lo = float(min(v.min() for v in chosen))
+        hi = float(max(v.max() for v in chosen))
+    return lo
+
+
+class ScratchArray:
+    """Rows of ``width`` float64 appended as a run goes: in memory, or in a scratch file
+    (``path``) so memory does not grow with run length; ``view()`` reads them back."""
+
+    def __init__(self, path: Path | None, width: int):
+        self.path, self.width, self.n = path, width, 0
+        self._mem: list[np.ndarray] = []
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = path.open("wb")
+
+    def append(self, block) -> None:
+        block = np.asarray(block, dtype="<f8").reshape(-1, self.width)
+        self.n += len(block)
+        if self.path is None:
+            self._mem.append(block)
+        elif len(block):
+            self._file.write(block.tobytes())
+
+    def view(self) -> np.ndarray:
+        """(n, width), disk-backed (np.memmap) for a scratch file."""
+        if self.path is None:
+            return np.concatenate(self._mem) if self._mem else np.empty((0, self.width))
+        self._file.flush()
+        if self.n == 0:
+            return np.empty((0, self.width))
+        return np.memmap(self.path, dtype="<f8", mode="r").reshape(-1, self.width)
+
+    def close(self) -> None:
+        if self.path is not None:
+            self._file.close()
+            self.path.unlink(missing_ok=True)
+
+
+class DesyncStats:
+    """``estimator_desync`` over estimate rows fed tick chunk by chunk (``desync_values``
+    of each chunk; a chunk holds whole ticks, so both ends of a link are in it)."""
+
+    def __init__(self, scratch: Path | None = None):
+        self.values = ScratchArray(None if scratch is None else scratch / "desync.f64", 1)
+
+    def add(self, estimate_rows) -> None:
+        self.values.append(desync_values(estimate_rows))
+
+    def result(self) -> dict:
+        n = self.values.n
+        if n == 0:
+            return {"estimator_desync_max": 0.0, "estimator_desync_p99": 0.0}
+        arr = self.values.view()[:, 0]
+        return {"estimator_desync_max": float(arr.max()),
+                "estimator_desync_p99": order_statistic(arr, min(n - 1, int(0.99 * n)))}
+
+    def close(self) -> None:
+        self.values.close()
+
+
+def desync_values(estimates) -> list[float]:
     """Largest |difference| between the two ends' estimates of the same gamma, over
     links and ticks (both ends start equal from the known gamma_i(0)).
 

@@ -8,6 +8,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 
 from comms.zenoh_auth import credentials_dir
 from runtime.config import LoadedScenario
@@ -15,34 +16,65 @@ from runtime.node_io import read_rows
 from sil.harness import run_children
 from sil.inprocess import SimResult
 from sil.record import Recorder
+from sil.run_stats import CHUNK_TICKS
 
 
-def merge_rows(run_dir: Path, ids, dt_us: int) -> tuple[Recorder, dict]:
-    """Join plant truth and autopilot telemetry on (tick, vehicle), in-process row order."""
-    truth, telem, stats = {}, {}, {}
+class TickCursor:
+    """Reads a node's rows (tick in column 0, increasing) window by window from a
+    possibly disk-backed array, a block at a time."""
+
+    BLOCK = 4096
+
+    def __init__(self, rows: np.ndarray):
+        self.rows, self.pos = rows, 0
+
+    def before(self, end_tick: int) -> np.ndarray:
+        """The next rows whose tick is < ``end_tick``."""
+        out = []
+        while self.pos < len(self.rows):
+            block = np.asarray(self.rows[self.pos:self.pos + self.BLOCK])
+            n = int(np.searchsorted(block[:, 0], end_tick))
+            out.append(block[:n])
+            self.pos += n
+            if n < len(block):
+                break
+        return np.concatenate(out) if out else np.empty((0, self.rows.shape[1]))
+
+
+def merge_rows(run_dir: Path, ids, dt_us: int, rec) -> dict:
+    """Join plant truth and autopilot telemetry on (tick, vehicle) into ``rec``, in
+    in-process row order, CHUNK_TICKS ticks at a time; returns the nodes' stats."""
+    stats, cursors, last = {}, {}, -1
     for i in ids:
-        t_rows, stats[f"plant-{i}"] = read_rows(run_dir, f"plant-{i}")
-        a_rows, stats[f"autopilot-{i}"] = read_rows(run_dir, f"autopilot-{i}")
-        truth[i] = {int(r[0]): tuple(r[1:].tolist()) for r in t_rows}
-        telem[i] = {int(r[0]): tuple(r[1:].tolist()) for r in a_rows}
-    ticks = sorted(set.intersection(*(set(truth[i]) & set(telem[i]) for i in ids)))
-    est = {}
-    for i in ids:
-        rows, _ = read_rows(run_dir, f"estimates-{i}")
-        for k, nb, own, other in rows.reshape(-1, 4).tolist():
-            est.setdefault((int(k), i), []).append((int(nb), own, other))
-    rec = Recorder()
-    for k in ticks:
-        t_s = k * dt_us * 1e-6
+        for name in (f"plant-{i}", f"autopilot-{i}", f"estimates-{i}"):
+            rows, stats[name] = read_rows(run_dir, name)
+            rows = rows.reshape(-1, 4) if name.startswith("estimates") else rows
+            cursors[name] = TickCursor(rows)
+            stats[name]["last_tick"] = int(rows[-1, 0]) if len(rows) else -1
+            if not name.startswith("estimates"):
+                last = max(last, stats[name]["last_tick"])
+    for a in range(0, last + 1, CHUNK_TICKS):
+        truth, telem, est = {}, {}, {}
         for i in ids:
-            tel = telem[i][k]
-            rec.add(t_s, i, truth[i][k], tel[:-1] + (int(tel[-1]),))
-            rec.add_estimates(t_s, i, est.get((k, i), []))
-    return rec, stats
+            truth[i] = {int(r[0]): tuple(r[1:].tolist()) for r in cursors[f"plant-{i}"].before(a + CHUNK_TICKS)}
+            telem[i] = {int(r[0]): tuple(r[1:].tolist()) for r in cursors[f"autopilot-{i}"].before(a + CHUNK_TICKS)}
+            for k, nb, own, other in cursors[f"estimates-{i}"].before(a + CHUNK_TICKS).tolist():
+                est.setdefault((int(k), i), []).append((int(nb), own, other))
+        for k in sorted(set.intersection(*(set(truth[i]) & set(telem[i]) for i in ids))):
+            t_s = k * dt_us * 1e-6
+            for i in ids:
+                tel = telem[i][k]
+                rec.add(t_s, i, truth[i][k], tel[:-1] + (int(tel[-1]),))
+                rec.add_estimates(t_s, i, est.get((k, i), []))
+    for name in [n for n in stats if n.startswith("estimates")]:
+        del stats[name]
+    return stats
 
 
 def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
-                       scenario_file: Path, progress=None) -> SimResult:
+                       scenario_file: Path, progress=None, recorder=None) -> SimResult:
+    """Run the processes, then merge what they wrote into ``recorder`` (a ``Recorder``
+    in memory by default, or a streaming ``sil.run_writer.RunWriter``)."""
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
     timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run.duration_s
@@ -50,25 +82,41 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     credentials_dir(loaded, run_dir)   # throwaway Zenoh credentials, before any process starts
     run_children(scenario_file, run_dir, mode, ids, timeout,
                  throwaway_keys=signing.enabled and signing.generate, progress=progress)
-    return collect(loaded, mode, run_dir, "completed")
+    return collect(loaded, mode, run_dir, "completed", recorder)
 
 
-def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str) -> SimResult:
+def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str,
+            recorder=None) -> SimResult:
     """Merge what the processes wrote (all of it, or what they had when stopped: on
     SIGTERM every node writes its rows so far) into a SimResult."""
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
     dt_us = round(1e6 / scn.run.control_rate_hz)
     try:
-        return _collect(run_dir, mode, ids, dt_us, status)
+        return _collect(run_dir, mode, ids, dt_us, status,
+                        Recorder() if recorder is None else recorder,
+                        round(scn.run.duration_s * 1e6 / dt_us))
     finally:
         for name in ("raw", "ready", "keys", "failsafe"):   # made by this run; keys are throwaway
             shutil.rmtree(run_dir / name, ignore_errors=True)
         (run_dir / "progress.json").unlink(missing_ok=True)
 
 
-def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str) -> SimResult:
-    rec, stats = merge_rows(run_dir, ids, dt_us)
+def stopped_short(stats: dict, n_ticks: int, dt_us: int) -> str | None:
+    """Why a run whose processes all ended well is not complete: a node's record ends
+    before the run's last tick (e.g. an autopilot told to stop early), or None."""
+    short = {name: st["last_tick"] for name, st in stats.items() if st["last_tick"] < n_ticks - 1}
+    if not short:
+        return None
+    names = ", ".join(f"{n} at t = {(k + 1) * dt_us * 1e-6:g} s" for n, k in sorted(short.items()))
+    return f"failed: records stop short of the run's {n_ticks * dt_us * 1e-6:g} s: {names}"
+
+
+def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
+             n_ticks: int) -> SimResult:
+    stats = merge_rows(run_dir, ids, dt_us, rec)
+    if status == "completed":
+        status = stopped_short(stats, n_ticks, dt_us) or status
     router = json.loads((run_dir / "raw" / "router.json").read_text())
     loops = [stats[f"{role}-{i}"]["loop"] or {} for role in ("plant", "autopilot") for i in ids]
     walls = [stats[f"autopilot-{i}"]["loop_wall_s"] for i in ids]
@@ -95,15 +143,16 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str) -> SimResul
         extra["autopilot_time_split_s"] = {
             i: {k: stats[f"autopilot-{i}"]["loop"][k]
                 for k in ("release_s", "measurement_s", "compute_s", "wall_s")} for i in ids}
-    if mode == "lockstep" and rec.rows:
-        per_tick = {name: 1e6 * (st["loop"] or {}).get("loop_cpu_s", 0.0) / len(rec.rows) * len(ids)
+    ticks = rec.whole_ticks(len(ids))
+    if mode == "lockstep" and ticks:
+        per_tick = {name: 1e6 * (st["loop"] or {}).get("loop_cpu_s", 0.0) / ticks
                     for name, st in stats.items()}
-        per_tick["router"] = 1e6 * (router.get("loop_cpu_s") or 0.0) / len(rec.rows) * len(ids)
+        per_tick["router"] = 1e6 * (router.get("loop_cpu_s") or 0.0) / ticks
         extra["loop_cpu_us_per_tick"] = {k: round(v, 1) for k, v in sorted(per_tick.items())}
     extra["cpu_s"] = {name: round(st["cpu"]["user_s"] + st["cpu"]["sys_s"], 3)
                       for name, st in sorted(stats.items())}
     extra["cpu_s"]["router"] = round(router["cpu"]["user_s"] + router["cpu"]["sys_s"], 3)
-    return SimResult(rec, max((w or 0.0) for w in walls), len(rec.rows) / len(ids) * dt_us * 1e-6,
+    return SimResult(rec, max((w or 0.0) for w in walls), ticks * dt_us * 1e-6,
                      sum(stats[f"plant-{i}"]["steps"] for i in ids),
                      sum(stats[f"plant-{i}"]["saturated_steps"] for i in ids),
                      counts, extra, status=status)

@@ -19,8 +19,8 @@ import numpy as np
 from autopilot.build import centre_path, lanes
 from runtime.config import LoadedScenario
 from runtime.errors import ConfigError
-from sil.metrics import compute_metrics, derived_series
-from sil.record import COLUMNS
+from sil.metrics import estimator_desync
+from sil.run_stats import RunStats, chunks_of_rows
 
 MARKER = ".cpf-run"
 
@@ -73,56 +73,57 @@ def write_status(out: Path, metrics: dict) -> None:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
 
 
-def by_vehicle(cols: dict[str, np.ndarray], ids) -> dict[str, np.ndarray]:
-    """Reshape the long time series into (T, n) arrays, one column per vehicle id."""
-    order = np.lexsort((cols["vehicle"], cols["t_s"]))
-    n = len(ids)
-    return {k: cols[k][order].reshape(-1, n) for k in COLUMNS}
-
-
-def analyse(loaded: LoadedScenario, cols, *, mode, wall_time_s, sim_time_s,
+def analyse(loaded: LoadedScenario, recorder, *, mode, wall_time_s, sim_time_s,
             saturated_steps, plant_steps):
-    scn = loaded.scenario
-    ids = sorted(v.id for v in scn.vehicles)
-    v = by_vehicle(cols, ids)
-    offsets = {x.id: x.lane_offset_m for x in scn.vehicles}
-    centre = centre_path(scn)
-    derived = derived_series(v, ids, offsets, centre, scn.outer_loop.delta_m,
-                             scn.topology.edges)
-    t = v["t_s"][:, 0]
-    metrics = compute_metrics(v, derived, t, 1.0 / scn.run.control_rate_hz,
-                              scn.environment.current_mps, scn.run.seed, mode,
-                              wall_time_s, sim_time_s, saturated_steps, plant_steps, ids)
-    return v, derived, metrics
+    """Metrics of an in-memory ``Recorder`` (the same chunked reductions a streaming
+    ``RunWriter`` makes): returns (RunStats for the figures, metrics)."""
+    n = len(loaded.scenario.vehicles)
+    stats = RunStats(loaded, len(recorder.rows) // n)
+    for chunk in chunks_of_rows(recorder.rows, n):
+        stats.add_chunk(chunk)
+    metrics = {**stats.metrics(), **estimator_desync(recorder.estimates)}
+    return stats, run_metrics(loaded, metrics, mode=mode, wall_time_s=wall_time_s,
+                              sim_time_s=sim_time_s, saturated_steps=saturated_steps,
+                              plant_steps=plant_steps)
 
 
-def plot_series(loaded: LoadedScenario, v, derived) -> dict:
+def run_metrics(loaded: LoadedScenario, metrics: dict, *, mode, wall_time_s, sim_time_s,
+                saturated_steps, plant_steps) -> dict:
+    """The run's bookkeeping numbers around the reductions of ``metrics``."""
+    return {
+        "sim_time_s": float(sim_time_s),
+        "wall_time_s": float(wall_time_s),
+        "realtime_factor": float(sim_time_s / wall_time_s) if wall_time_s > 0 else None,
+        "seed": int(loaded.scenario.run.seed),
+        "mode": mode,
+        **metrics,
+        "saturation_fraction": float(saturated_steps / plant_steps) if plant_steps else 0.0,
+    }
+
+
+def plot_series(loaded: LoadedScenario, stats: RunStats) -> dict:
     scn = loaded.scenario
     ids = sorted(x.id for x in scn.vehicles)
     centre = centre_path(scn)
     grid = np.linspace(0.0, centre.length, 2000)
     lane_pts = {i: np.array(lane.sample(grid)) for i, lane in lanes(scn).items()}
+    p = stats.plot_columns()
     col = {i: k for k, i in enumerate(ids)}
     return {
-        "t": v["t_s"][:, 0],
+        "t": p["t"],
         "lanes": lane_pts,
-        "tracks": {i: np.stack([v["x_m"][:, c], v["y_m"][:, c]], 1) for i, c in col.items()},
-        "targets": {i: np.stack([v["target_x_m"][:, c], v["target_y_m"][:, c]], 1)
-                    for i, c in col.items()},
-        "formation_error": {i: derived["formation_error"][:, c] for i, c in col.items()},
-        "pf_error": {i: derived["pf_error"][:, c] for i, c in col.items()},
-        "pf_distance_sum": derived["distance"].sum(axis=1),
-        "broadcasts": {i: v["broadcast"][:, c] > 0.5 for i, c in col.items()},
-        "turn_mask": derived["turn"],
+        "tracks": {i: np.stack([p["x"][:, c], p["y"][:, c]], 1) for i, c in col.items()},
+        "targets": {i: np.stack([p["tx"][:, c], p["ty"][:, c]], 1) for i, c in col.items()},
+        "formation_error": {i: p["formation"][:, c] for i, c in col.items()},
+        "pf_error": {i: p["pf"][:, c] for i, c in col.items()},
+        "pf_distance_sum": p["dist"],
+        "broadcasts": {i: p["sent"][:, c] for i, c in col.items()},
+        "turn_mask": p["turn"],
         "title": f"{scn.run.name} (strategy {scn.outer_loop.strategy}, "
                  f"{scn.coordination.mode}, seed {scn.run.seed})",
     }
 
 
-def write_run(out: Path, loaded: LoadedScenario, recorder, metrics, v, derived,
-              plots: bool = True) -> None:
-    recorder.write_csv(out / "timeseries.csv")
-    write_status(out, metrics)
-    if plots:
-        from sil.plots import plot_run
-        plot_run(out / "plots", plot_series(loaded, v, derived))
+def write_plots(out: Path, loaded: LoadedScenario, stats: RunStats) -> None:
+    from sil.plots import plot_run
+    plot_run(out / "plots", plot_series(loaded, stats))

@@ -15,7 +15,7 @@ starts at the autopilot's first setpoint. Companion telemetry (HEARTBEAT,
 GLOBAL_POSITION_INT, ATTITUDE) goes out in sim time; the ground station's streams are
 paced to the wall clock in every mode (its tlog keeps sim time). Everything both links
 carry is logged to ``mavlink/fc-<id>.tlog``. Ground truth stays in this process and
-goes to ``raw/plant-<id>.npy`` for the metrics only.
+goes to ``raw/plant-<id>.f64`` (runtime/node_io.py) for the metrics only.
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ from comms.zenoh_bus import TruthPublisher
 from runtime.clock import FixedRateLoop
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
-from runtime.node_io import Stalled, cpu_times, write_rows
+from runtime.node_io import RowLog, Stalled, cpu_times
 from runtime.process import Stopped, mark_ready
 from runtime.signals import Setpoint
 from sil.ardupilot_face import TIMEOUT_TEXT, ArdupilotFace
@@ -93,7 +93,7 @@ class PlantProcess:
         self.server.gate = self.face
         self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m,
                                         self.boot_us if stock else None)
-        self.truth: list[tuple] = []
+        self.truth = RowLog(run_dir, f"plant-{vehicle_id}")   # (tick, *true state)
         # distance-dependent delays: the router needs this plant's true position
         self.truth_pub = TruthPublisher(
             scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
@@ -347,7 +347,7 @@ class PlantProcess:
                  "events": [e._asdict() for e in fc.state.events],
                  "param_changes": [c._asdict() for c in fc.params.changes],
                  "refused_commands": self.server.refused_commands}
-        write_rows(self.run_dir, f"plant-{self.vid}", self.truth, stats)
+        self.truth.close(stats)
 
     def close(self) -> None:
         for link in self.links.values():

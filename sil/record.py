@@ -29,6 +29,9 @@ class Recorder:
     def add(self, t_s: float, vehicle: int, truth, telemetry) -> None:
         self.rows.append((t_s, vehicle, *truth, *telemetry))
 
+    def whole_ticks(self, n_vehicles: int) -> int:
+        return len(self.rows) // n_vehicles
+
     def trim_to_whole_ticks(self, n_vehicles: int) -> None:
         """Drop the rows of a tick not every vehicle finished (a run stopped mid-tick)."""
         whole = len(self.rows) - len(self.rows) % n_vehicles

@@ -17,7 +17,7 @@ def run_paper(name: str, seed: int, *extra: str):
 
     loaded = load_scenario(PAPER / f"{name}.toml", [f"run.seed={seed}", *extra])
     result = simulate(loaded)
-    _, _, metrics = analyse(loaded, result.recorder.columns(), mode="inprocess",
+    _, metrics = analyse(loaded, result.recorder, mode="inprocess",
                             wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
                             saturated_steps=result.saturated_steps,
                             plant_steps=result.plant_steps)

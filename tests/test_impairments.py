@@ -726,3 +726,17 @@ def test_channel_defaults_still_apply_to_links_overriding_only_the_delay():
     for k in range(50):
         ch.submit(1, k, STATE, k * DT_US, b"x")
     assert all(r.fate.startswith("dropped") for r in ch.ledger)
+
+
+def test_realtime_ready_far_ahead_of_the_clock_cannot_end_the_run():
+    """An authenticated vehicle (or a bug) claiming the last tick at 41 s of a 520 s run:
+    counted as future_ready, no progress recorded; a plausible one still counts."""
+    ch = channel_from_scenario(load_scenario(EVENT).scenario)
+    router = RouterCore(ch, (1, 2, 3), DT_US)
+    now_us = 41_000_000
+    for v in (1, 2, 3):
+        assert router.on_payload(v, encode(GammaMessage(v, 5200, 0.0, 0.0, READY)), now_us) == ([], [])
+    assert router.rejected["future_ready"] == 3 and not router.all_ready(5200)
+    assert router.ready == {}
+    router.on_payload(2, encode(GammaMessage(2, 410 + 50, 0.0, 0.0, READY)), now_us)  # 5 s ahead: start-up slack
+    assert router.ready == {2: 460} and router.rejected["future_ready"] == 3

@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import common as mav
 from conftest import PAPER, ROOT
 from runtime.cli import main
 from runtime.ports import free_port_base
+from runtime.node_io import read_rows
 
 SCENARIO = PAPER / "strategy2-event.toml"
 TLOG_EVENTS = r"""
@@ -79,7 +80,7 @@ def test_killed_autopilot_leaves_its_vehicle_in_hold(tmp_path):
     # HOLD within the setpoint timeout (1 s) plus one control period (0.1 s) of the last setpoint
     assert 1.0 < t_fs - out["last_setpoint_s"] <= 1.0 + 0.1 + 1e-6
     assert out["hold_heartbeats"] >= 3
-    truth = np.load(tmp_path / "raw" / "plant-2.npy")          # tick, x, y, psi, u, v, r
+    truth, _ = read_rows(tmp_path, "plant-2")                  # tick, x, y, psi, u, v, r
     after = truth[truth[:, 0] * 0.1 > t_fs + 10.0]   # the inner loop's time constant is ~3 s
     assert len(after) and np.all(np.abs(after[:, 4]) < 0.1)  # stopped in the water
     stats = json.loads((tmp_path / "raw" / "plant-2.json").read_text())

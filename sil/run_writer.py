@@ -1,0 +1,90 @@
+"""Recording that streams to the run directory while the run goes (bounded memory).
+
+``RunWriter`` takes the rows a run makes (the ``Recorder`` interface: ``add``,
+``add_estimates``) and, every ``CHUNK_TICKS`` whole ticks, appends them to
+timeseries.csv and estimates.csv (flushed, so even a killed run leaves what it had
+up to the last chunk) and reduces them into ``RunStats`` and ``DesyncStats``. Only
+one chunk is ever held. The CSV bytes are those ``Recorder.write_csv`` writes.
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from sil.metrics import DesyncStats
+from sil.record import COLUMNS, ESTIMATE_COLUMNS
+from sil.run_stats import CHUNK_TICKS, RunStats, chunks_of_rows
+
+
+class RunWriter:
+    """A ``Recorder`` that writes as it goes; ``finish()`` gives the metrics."""
+
+    def __init__(self, out: Path, loaded, planned_ticks: int):
+        self.out = Path(out)
+        self.n = len(loaded.scenario.vehicles)
+        self.rows: list[tuple] = []        # the current chunk only
+        self.estimates: list[tuple] = []
+        self.ticks_written = 0
+        scratch = self.out / "raw-stats"
+        self.stats = RunStats(loaded, planned_ticks, scratch)
+        self.desync = DesyncStats(scratch)
+        self._ts = (self.out / "timeseries.csv").open("w", newline="")
+        self._est = (self.out / "estimates.csv").open("w", newline="")
+        self._ts_csv = csv.writer(self._ts, lineterminator="\n")
+        self._est_csv = csv.writer(self._est, lineterminator="\n")
+        self._ts_csv.writerow(COLUMNS)
+        self._est_csv.writerow(ESTIMATE_COLUMNS)
+        self._chunk_rows = CHUNK_TICKS * self.n
+
+    def add(self, t_s: float, vehicle: int, truth, telemetry) -> None:
+        if len(self.rows) >= self._chunk_rows:   # the previous tick is whole, estimates too
+            self._flush(len(self.rows))
+        self.rows.append((t_s, vehicle, *truth, *telemetry))
+
+    def add_estimates(self, t_s: float, vehicle: int, blocks) -> None:
+        for nb, own, other in blocks:
+            self.estimates.append((t_s, vehicle, nb, own, other))
+
+    def whole_ticks(self, n_vehicles: int) -> int:
+        return self.ticks_written + len(self.rows) // n_vehicles
+
+    def trim_to_whole_ticks(self, n_vehicles: int) -> None:
+        """Nothing to do now: ``finish`` drops a tick not every vehicle finished."""
+
+    def _flush(self, n_rows: int) -> None:
+        rows, self.rows = self.rows[:n_rows], self.rows[n_rows:]
+        if not rows:
+            return
+        last_t = rows[-1][0]
+        est = [e for e in self.estimates if e[0] <= last_t]
+        self.estimates = [e for e in self.estimates if e[0] > last_t]
+        self._ts_csv.writerows(rows)
+        self._est_csv.writerows(est)
+        self._ts.flush()
+        self._est.flush()
+        for chunk in chunks_of_rows(rows, self.n):
+            self.stats.add_chunk(chunk)
+        self.desync.add(est)
+        self.ticks_written += len(rows) // self.n
+
+    def finish(self) -> dict:
+        """Write the last whole ticks (a tick not every vehicle finished is dropped, as
+        ``Recorder.trim_to_whole_ticks``), close the files; the metrics, or {} if no
+        tick was recorded."""
+        whole = len(self.rows) - len(self.rows) % self.n
+        if whole < len(self.rows):
+            cut_t = self.rows[whole][0]
+            self.estimates = [e for e in self.estimates if e[0] < cut_t]
+        self._flush(whole)
+        self._ts.close()
+        self._est.close()
+        try:
+            if self.ticks_written == 0:
+                return {}
+            return {**self.stats.metrics(), **self.desync.result()}
+        finally:
+            self.stats.close()
+            self.desync.close()
+            scratch = self.out / "raw-stats"
+            if scratch.is_dir() and not any(scratch.iterdir()):
+                scratch.rmdir()

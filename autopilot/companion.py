@@ -1,4 +1,4 @@
-"""What a companion computer does before it commands its vehicle (DESIGN.md section 3):
+"""What a companion computer does before it commands its vehicle (docs/design.md section 4):
 wait for the vehicle's HEARTBEAT, upload the vehicle's lane as its mission (so a
 ground station's map draws every path), arm (MAV_CMD_COMPONENT_ARM_DISARM) and ask
 for GUIDED (MAV_CMD_DO_SET_MODE), each confirmed by the vehicle's answer and sent

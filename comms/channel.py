@@ -1,4 +1,4 @@
-"""The channel model the router applies to every gamma message (DESIGN.md section 5).
+"""The channel model the router applies to every gamma message (docs/design.md section 6).
 
 Pure and deterministic: the same object runs inside the router process and inside
 the in-process bus, so both deliver the same messages at the same sim times. Time

@@ -2,8 +2,8 @@
 
 Messages sent during tick k (stamped t_k+1) go into the same ``Channel`` the router
 process uses; ``release(t_k+1)``, called once every vehicle has finished tick k,
-hands the copies due by then to their recipients for tick k+1 (DESIGN.md
-section 4). Every message goes through the wire codec, so in-process and
+hands the copies due by then to their recipients for tick k+1 (docs/design.md
+section 5). Every message goes through the wire codec, so in-process and
 multi-process runs see the same bytes.
 """
 from __future__ import annotations

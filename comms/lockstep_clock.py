@@ -1,4 +1,4 @@
-"""Lockstep clock marks between the autopilots and the router, over UDP (DESIGN.md sec. 4).
+"""Lockstep clock marks between the autopilots and the router, over UDP (docs/design.md section 5).
 
 Lockstep needs a barrier per tick: the router may release what is due by t_k only
 once every vehicle has sent all it had to send in tick k-1. The marks of that

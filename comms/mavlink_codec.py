@@ -1,4 +1,4 @@
-"""MAVLink 2 codec (common dialect) for the autopilot <-> plant link (DESIGN.md section 3).
+"""MAVLink 2 codec (common dialect) for the autopilot <-> plant link (docs/design.md section 4).
 
 The only module that imports pymavlink and the only place MAVLink's integer and
 degree units appear. Outside it everything is SI and NED (runtime/signals.py).

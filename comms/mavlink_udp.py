@@ -1,4 +1,4 @@
-"""UDP endpoint and .tlog writer for MAVLink links (DESIGN.md section 3). No pymavlink here.
+"""UDP endpoint and .tlog writer for MAVLink links (docs/design.md section 4). No pymavlink here.
 
 UdpEndpoint binds a plain socket without SO_REUSEADDR / SO_REUSEPORT, so a second
 process cannot silently share (and steal packets from) a port: binding a port in

@@ -1,4 +1,4 @@
-"""MAVLink 2 face of a vehicle's flight controller (DESIGN.md section 3): what a ground
+"""MAVLink 2 face of a vehicle's flight controller (docs/design.md section 4): what a ground
 station or a companion computer sends it, and what it answers.
 
 Like comms/mavlink_codec.py this is MAVLink-only code (pymavlink's common dialect);

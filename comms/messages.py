@@ -1,4 +1,4 @@
-"""The inter-vehicle gamma message (DESIGN.md section 5): schema, codec and inbox filter.
+"""The inter-vehicle gamma message (docs/design.md section 6): schema, codec and inbox filter.
 
 Wire format, version 2, little endian, 36 bytes:
     magic 'G' (u8) | version (u8) | kind (u8) | pad (u8) | sender (u16) | dst (u16)

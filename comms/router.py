@@ -1,6 +1,6 @@
 """The router's logic, transport-agnostic: decode, channel model, lockstep marks.
 
-Lockstep (DESIGN.md section 4; marks in comms/lockstep_clock.py): a vehicle puts its
+Lockstep (docs/design.md section 5; marks in comms/lockstep_clock.py): a vehicle puts its
 gamma messages of tick k-1 on its ``tx`` key, then sends READY(k, count). Once every
 vehicle is READY(k) and the router holds each one's ``count`` payloads, all messages
 of tick k-1 are in: the router releases every copy due by t_k to its destination,

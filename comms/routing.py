@@ -3,7 +3,7 @@
 With ``per_link`` estimators only neighbours hear a vehicle (the paper's Sec. 6
 topology is honoured). The ``fleet`` estimator (eq. 14 over the whole fleet) needs
 every copy of gamma_hat to see every reset, so its broadcasts reach every vehicle;
-the control law still uses neighbours only (DESIGN.md section 5).
+the control law still uses neighbours only (docs/design.md section 6).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Zenoh transport of the gamma messages (DESIGN.md sections 2 and 5).
+"""Zenoh transport of the gamma messages (docs/design.md sections 2 and 7).
 
 Topology: one router process per fleet opens a Zenoh session in **router** mode,
 listening on explicit endpoints; every vehicle opens a **client**-mode session

@@ -1,6 +1,6 @@
 """Scenario files (TOML): schema, validation, ``base`` inheritance and ``--set`` overrides.
 
-One file describes a run (DESIGN.md section 6). Every key is typed with its unit in
+One file describes a run (docs/design.md section 8). Every key is typed with its unit in
 its name and its allowed range; unknown keys, wrong types and out-of-range values
 fail at load with a message naming the key, the value and what is allowed.
 ``base = "other.toml"`` (relative to the file) merges a parent scenario: tables
@@ -71,7 +71,7 @@ class VehicleCfg(Section):
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0
     initial: InitialCfg
-    # what the autopilot drives (autopilot/profiles.py): "sil" = our plant (ODOMETRY in sim
+    # what the autopilot drives (autopilot/ardupilot.py): "sil" = our plant (ODOMETRY in sim
     # time, lockstep-capable); "ardupilot" = a stock ArduPilot Rover boat (real time only;
     # in SIL the plant presents that face)
     profile: Literal["sil", "ardupilot"] = "sil"

@@ -1,4 +1,4 @@
-"""A run directory (DESIGN.md section 7): written at ``--out`` as the run goes, and
+"""A run directory (docs/design.md section 9): written at ``--out`` as the run goes, and
 readable however the run ends.
 
 ``prepare_out_dir`` checks ``--out`` before anything runs and marks the directory as

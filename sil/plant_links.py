@@ -1,4 +1,4 @@
-"""The flight controller's two MAVLink links and their defences (DESIGN.md section 3).
+"""The flight controller's two MAVLink links and their defences (docs/design.md section 4).
 
 - ``companion``: the CPF autopilot. Accepted only as one MAVLink 2 frame per datagram
   from its system id (= vehicle id) and MAV_COMP_ID_ONBOARD_COMPUTER, and from the

@@ -1,5 +1,5 @@
 """``cpf plant``: one vehicle's SIL plant as a process: hull, sensors and the vehicle's
-own flight controller, answering over MAVLink (DESIGN.md section 3).
+own flight controller, answering over MAVLink (docs/design.md section 4).
 
 The flight controller (sil/flight_controller.py) boots disarmed in HOLD; the CPF
 autopilot arms it and asks for GUIDED, as a companion computer does. It obeys only

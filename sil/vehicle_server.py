@@ -1,6 +1,6 @@
 """The flight controller's MAVLink services: commands, parameters, mission, streams.
 
-Wiring only (DESIGN.md section 3): typed requests from comms/mavlink_vehicle.py go
+Wiring only (docs/design.md section 3): typed requests from comms/mavlink_vehicle.py go
 to the FlightController (sil/flight_controller.py) and the mission store; every
 answer is a packet for the link the request came on. Events of the state machine
 (arming, mode changes, failsafes, refusals) become STATUSTEXT on every link.

@@ -1,4 +1,4 @@
-"""Same scenario and seed, same numbers; another seed, other noise (DESIGN.md section 4)."""
+"""Same scenario and seed, same numbers; another seed, other noise (docs/design.md section 10)."""
 from __future__ import annotations
 
 from conftest import run_paper

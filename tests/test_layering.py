@@ -1,4 +1,4 @@
-"""Import rules of DESIGN.md section 8, checked on the source (no import side effects)."""
+"""Import rules of docs/design.md section 11, checked on the source (no import side effects)."""
 from __future__ import annotations
 
 import ast

@@ -7,7 +7,7 @@ Modes (``CoordinationParams.mode``):
 - ``periodic``: eq. (15) on the same estimates, reset by broadcasts every
   ``period_ticks`` (the baseline the paper's logic-based scheme is compared with).
 
-Neighbour estimators (``estimator``, DESIGN.md section 5):
+Neighbour estimators (``estimator``, docs/design.md section 6):
 - ``per_link`` (default): one block per neighbour j spanning the link {i, j}
   (Sec. 4.3: "as many independent estimation blocks as the number of its
   neighbors"), each running eq. (14) with the link's Laplacian [[1,-1],[-1,1]].

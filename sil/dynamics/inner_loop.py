@@ -5,7 +5,7 @@
 
 followed by thruster saturation. u_d_dot and r_d_dot come from a first-order
 filtered derivative of the (piecewise constant, noisy) setpoints: raw differences
-would saturate the thrusters at every setpoint update (reference/vehicles.md).
+would saturate the thrusters at every setpoint update (docs/vehicles.md section C).
 
 The low-level autopilot has no sway sensor either (Property 2): it integrates its
 own open-loop sway model, the same eq. (6c) the outer-loop observer uses, from its

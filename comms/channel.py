@@ -4,11 +4,14 @@ Pure and deterministic: the same object runs inside the router process and insid
 the in-process bus, so both deliver the same messages at the same sim times. Time
 is integer microseconds of sim time. Each message submitted produces one ledger
 record per destination; every record ends as ``delivered`` (with its time),
-``dropped:<reason>`` or ``in_flight`` when the run ends.
+``dropped:<reason>`` or ``in_flight`` when the run ends. ``ledger`` holds the records
+not yet taken out by ``take_settled`` (all of them unless a run streams its ledger to
+disk, which bounds memory by the messages in flight rather than the run's length).
 """
 from __future__ import annotations
 
 import heapq
+import json
 import math
 from dataclasses import dataclass
 
@@ -44,7 +47,9 @@ class Channel:
         self.links = links or {}
         self.positions = positions
         self.ledger: list[LedgerRecord] = []
-        self._heap: list[tuple[int, int, int, bytes]] = []  # (t_due_us, order, record, payload)
+        self._heap: list[tuple] = []   # (t_due_us, submission order, record, payload)
+        self._order = 0
+        self._fates = {"submitted": 0, "delivered": 0, "dropped": 0}
 
     def min_delay_us(self) -> int:
         """Smallest delay any copy can get: the lockstep router's lookahead."""
@@ -76,18 +81,22 @@ class Channel:
         for to in targets:
             rec = LedgerRecord(sender, to, seq, kind, t_send, math.nan)
             self.ledger.append(rec)
+            self._fates["submitted"] += 1
             if to not in allowed:
                 rec.fate = "dropped:not_neighbour"
+                self._fates["dropped"] += 1
                 continue
             link = self.links.get((sender, to))
             reason, delay_s = (None, 0.0) if link is None else \
                 link.decide(t_send, self._range(sender, to, t_send) if self.positions else math.nan)
             if reason is not None:
                 rec.fate = f"dropped:{reason}"
+                self._fates["dropped"] += 1
                 continue
             t_due_us = ref + round(delay_s * 1e6)
             rec.t_due = t_due_us * 1e-6
-            heapq.heappush(self._heap, (t_due_us, len(self.ledger), len(self.ledger) - 1, payload))
+            self._order += 1
+            heapq.heappush(self._heap, (t_due_us, self._order, rec, payload))
 
     def next_due_us(self) -> int | None:
         return self._heap[0][0] if self._heap else None
@@ -100,8 +109,8 @@ class Channel:
         """
         out = []
         while self._heap and self._heap[0][0] <= t_now_us:
-            t_due_us, _, k, payload = heapq.heappop(self._heap)
-            rec = self.ledger[k]
+            t_due_us, _, rec, payload = heapq.heappop(self._heap)
+            self._fates["delivered"] += 1
             # lockstep: delivered at exactly the drawn time (the vehicle acts on it at
             # its first tick at or after it); real time: when the router sent it
             rec.t_deliver = t_due_us * 1e-6 if t_deliver_s is None else t_deliver_s
@@ -112,14 +121,42 @@ class Channel:
     def sorted_ledger(self) -> list[LedgerRecord]:
         """The ledger in a canonical order (send time, sender, seq, kind, destination):
         arrival order at a router differs between runs, the records do not."""
-        return sorted(self.ledger, key=lambda r: (r.t_send, r.src, r.seq, r.kind, r.dst))
+        return sorted(self.ledger, key=_canonical)
+
+    def take_settled(self, t_horizon_s: float) -> list[LedgerRecord]:
+        """Take out of ``ledger``, in canonical order, the records sent before
+        ``t_horizon_s`` (the caller's promise: nothing sent earlier is still to come)
+        and before any record still in flight. Successive batches concatenate to
+        ``sorted_ledger()`` of the whole run; ``math.inf`` takes the rest."""
+        horizon = min((r.t_send for r in self.ledger if r.fate == "in_flight"), default=math.inf)
+        horizon = t_horizon_s if t_horizon_s == math.inf else min(horizon, t_horizon_s)
+        out = [r for r in self.ledger if r.t_send < horizon]
+        if out:
+            self.ledger = [r for r in self.ledger if r.t_send >= horizon]
+        return sorted(out, key=_canonical)
 
     def counts(self) -> dict[str, int]:
-        fates: dict[str, int] = {}
-        for rec in self.ledger:
-            key = "dropped" if rec.fate.startswith("dropped") else rec.fate
-            fates[key] = fates.get(key, 0) + 1
-        return {"messages_submitted": len(self.ledger),
-                "messages_delivered": fates.get("delivered", 0),
-                "messages_dropped": fates.get("dropped", 0),
-                "messages_in_flight": fates.get("in_flight", 0)}
+        """Fates of every record submitted so far (taken out of ``ledger`` or not)."""
+        f = self._fates
+        return {"messages_submitted": f["submitted"], "messages_delivered": f["delivered"],
+                "messages_dropped": f["dropped"],
+                "messages_in_flight": f["submitted"] - f["delivered"] - f["dropped"]}
+
+
+def _canonical(r: LedgerRecord):
+    return (r.t_send, r.src, r.seq, r.kind, r.dst)
+
+
+class LedgerFile:
+    """``router.jsonl``: ledger records appended as JSON lines, flushed per batch."""
+
+    def __init__(self, path):
+        self._file = open(path, "w")
+
+    def write(self, records) -> None:
+        for rec in records:
+            self._file.write(json.dumps(rec.as_dict()) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()

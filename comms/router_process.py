@@ -6,6 +6,7 @@ when. The ledger (``router.jsonl``) and counters go to the run directory at the 
 from __future__ import annotations
 
 import json
+import math
 import os
 import threading
 import time
@@ -13,6 +14,7 @@ from collections import Counter
 from pathlib import Path
 
 from comms.build import channel_from_scenario, uses_distance
+from comms.channel import LedgerFile
 from comms.lockstep_clock import READY, decode_mark, encode_mark
 from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.messages import LOST, DecodeError, GammaMessage, encode
@@ -25,6 +27,8 @@ from comms.zenoh_auth import credentials_dir, router_auth
 from runtime.process import Stopped, mark_ready
 
 STALL_S = 30.0
+LEDGER_TICKS = 1000          # router.jsonl grows by batches of about this many ticks
+REALTIME_LEDGER_LAG_S = 10.0  # real time: a copy may reach the router this late
 PROGRESS_S = 0.5   # progress.json at most this often (wall clock)
 
 
@@ -54,6 +58,9 @@ class RouterProcess:
         self.vehicle_timeout_s = scn.run.vehicle_timeout_s
         self.heard: dict[int, float] = {}         # real time: when each vehicle was last heard
         self.lost: dict[int, float] = {}          # vehicle -> router time it was declared lost
+        self.ledger = LedgerFile(Path(run_dir) / "router.jsonl")   # streamed (take_settled)
+        self.flushed_tick = 0
+        self.lock = threading.Lock()   # the core and the ledger: main thread and Zenoh's
         self.lost_events: list[dict] = []
         self.last_progress = 0.0
         if distance:  # real time: ranges from the newest truth of each vehicle
@@ -66,7 +73,7 @@ class RouterProcess:
         what it releases: copies on Zenoh, RELEASE marks on UDP."""
         self.cpu0 = cpu_times()
         done = threading.Event()
-        lock = threading.Lock()
+        lock = self.lock
         progress = [time.monotonic()]
 
         def send(release) -> None:
@@ -75,6 +82,7 @@ class RouterProcess:
             for dst, mark in release.marks:
                 self.clock.send_to(encode_mark(mark), self.clock_peers[dst])
             progress[0] = time.monotonic()
+            self.stream_ledger(0)
             if self.core.all_ready(self.n_ticks):
                 done.set()
 
@@ -129,11 +137,22 @@ class RouterProcess:
                     self.core.on_payload(*item, round((time.monotonic() - t0) * 1e6))
             self.watch_silence(time.monotonic() - t0)
             self.report_progress()
+            self.stream_ledger(round(REALTIME_LEDGER_LAG_S * 1e6 / self.dt_us))
             now_us = round((time.monotonic() - t0) * 1e6)
             while (due := channel.next_due_us()) is not None and due <= now_us:
                 self.lateness_s.append((now_us - due) * 1e-6)
                 for dst, out in channel.release(due, now_us * 1e-6):
                     self.link.deliver(dst, out)
+
+    def stream_ledger(self, lag_ticks: int) -> None:
+        """Every LEDGER_TICKS ticks, append to router.jsonl the records sent before the
+        tick every vehicle has reached (minus ``lag_ticks``: real time, where a copy can
+        reach the router after a later tick's READY); nothing sent earlier can still come."""
+        reached = min((self.core.ready.get(i, -1) for i in self.ids if i not in self.lost),
+                      default=-1) - lag_ticks
+        if reached - self.flushed_tick >= LEDGER_TICKS:
+            self.ledger.write(self.core.channel.take_settled(reached * self.dt_us * 1e-6))
+            self.flushed_tick = reached
 
     def report_progress(self) -> None:
         """``<run_dir>/progress.json`` about twice a wall second, for the harness's progress
@@ -179,9 +198,9 @@ class RouterProcess:
 
     def finish(self) -> None:
         run_dir = Path(self.run_dir)
-        with (run_dir / "router.jsonl").open("w") as f:
-            for rec in self.core.channel.sorted_ledger():
-                f.write(json.dumps(rec.as_dict()) + "\n")
+        with self.lock:   # lockstep: Zenoh's thread may still be handing in payloads
+            self.ledger.write(self.core.channel.take_settled(math.inf))
+            self.ledger.close()
         late = sorted(self.lateness_s)
         stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),

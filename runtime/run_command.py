@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -42,7 +43,7 @@ def resolve_port_base(args, overrides: list[str]) -> list[str]:
     return overrides + [f"endpoints.base_port={args.port_base}"]
 
 
-def simulate(loaded, mode: str, out, show: bool, recorder):
+def simulate(loaded, mode: str, out, show: bool, recorder, ledger=None):
     """Run in ``mode`` into ``recorder``; returns a SimResult. ``show``: a progress bar."""
     scn = loaded.scenario
     n = round(scn.run.duration_s * scn.run.control_rate_hz)
@@ -62,15 +63,16 @@ def simulate(loaded, mode: str, out, show: bool, recorder):
             return simulate_processes(loaded, mode, out, scenario_file, progress, recorder)
     from sil.inprocess import simulate as simulate_inprocess
     if not show:
-        return simulate_inprocess(loaded, recorder=recorder)
+        return simulate_inprocess(loaded, recorder=recorder, ledger=ledger)
     from tqdm import tqdm
     with tqdm(total=n, unit="tick", desc=scn.run.name, leave=False) as bar:
-        return simulate_inprocess(loaded, lambda k: bar.update(k - bar.n), recorder)
+        return simulate_inprocess(loaded, lambda k: bar.update(k - bar.n), recorder, ledger)
 
 
 def run_command(args) -> int:
     """Exit status: 0 completed, 130 interrupted, 1 failed; the run directory is written
     in every case, with metrics.json ``status`` saying which."""
+    from comms.channel import LedgerFile
     from sil.outputs import default_out_dir, prepare_out_dir, write_status
 
     signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
@@ -91,13 +93,19 @@ def run_command(args) -> int:
     write_status(out, {"status": "running", "pid": os.getpid(), "mode": args.mode,
                        "seed": scn.run.seed})   # stays so only if this process is killed
     error, rec = None, writer(out, loaded)
+    # in-process the ledger streams from here (multi-process: the router writes it)
+    ledger = LedgerFile(out / "router.jsonl") if args.mode == "inprocess" else None
     try:
-        result = simulate(loaded, args.mode, out, show, rec)
+        result = simulate(loaded, args.mode, out, show, rec, ledger and ledger.write)
     except KeyboardInterrupt:
         result = salvage(loaded, args.mode, out, "interrupted", rec)
     except RuntimeError as exc:      # a child failed, or the run did not start or end
         error = exc
         result = salvage(loaded, args.mode, out, "failed: " + str(exc).splitlines()[0], rec)
+    if ledger is not None:
+        if result.channel is not None:
+            ledger.write(result.channel.take_settled(math.inf))
+        ledger.close()
     metrics = write_outputs(out, loaded, result, args)
     if result.status == "interrupted":
         print(f"cpf: interrupted at sim time {metrics['sim_time_s']:g} s; every process it "
@@ -144,10 +152,6 @@ def write_outputs(out, loaded, result, args) -> dict:
     from sil.outputs import run_metrics, write_plots, write_status
     base = {"status": result.status, "sim_time_s": result.sim_time_s, "mode": args.mode,
             "seed": loaded.scenario.run.seed}
-    if result.channel is not None:
-        with (out / "router.jsonl").open("w") as f:
-            for rec in result.channel.sorted_ledger():
-                f.write(json.dumps(rec.as_dict()) + "\n")
     reductions = result.recorder.finish()
     if not reductions:
         write_status(out, base)

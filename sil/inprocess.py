@@ -19,6 +19,8 @@ from runtime.config import LoadedScenario
 from runtime.signals import Setpoint
 from sil.build import flight_controller, plant_node
 from sil.record import Recorder
+from sil.run_stats import CHUNK_TICKS
+from sil.run_writer import uninterrupted
 
 
 @dataclass
@@ -34,10 +36,12 @@ class SimResult:
     status: str = "completed"                            # or "interrupted", "failed: <why>"
 
 
-def simulate(loaded: LoadedScenario, progress=None, recorder=None) -> SimResult:
+def simulate(loaded: LoadedScenario, progress=None, recorder=None, ledger=None) -> SimResult:
     """Run the scenario to its duration; ``progress(ticks_done)`` is called now and then.
     ``recorder``: where the rows go, a ``Recorder`` in memory (default) or a
-    ``sil.run_writer.RunWriter`` streaming to the run directory."""
+    ``sil.run_writer.RunWriter`` streaming to the run directory. ``ledger(records)``:
+    if given, settled ledger records are handed to it every CHUNK_TICKS ticks (taken
+    out of the channel; the caller takes the rest at the end), else all stay."""
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
     plants = {i: plant_node(loaded, i) for i in ids}
@@ -63,7 +67,8 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None) -> SimResult:
     nodes = [(i, plants[i], autopilots[i], fcs[i]) for i in ids]
     status = "completed"
     try:
-        _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every)
+        _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every,
+              ledger)
     except KeyboardInterrupt:   # Ctrl-C: keep what was recorded, say so
         status = "interrupted"
         rec.trim_to_whole_ticks(len(ids))
@@ -78,11 +83,15 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None) -> SimResult:
                      bus.channel, status)
 
 
-def _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every) -> None:
+def _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every,
+          ledger) -> None:
     """Tick k for every vehicle (see the module docstring for the order)."""
     add, add_estimates, take, send = rec.add, rec.add_estimates, bus.take, bus.send
     for k in range(n_ticks):
         t_s = k * dt_us * 1e-6
+        if ledger is not None and k % CHUNK_TICKS == 0:   # everything before t_k is sent
+            with uninterrupted():
+                ledger(bus.channel.take_settled(t_s))
         for i, plant, autopilot, fc in nodes:
             sp, outbox, telemetry = autopilot.step(meas[i], take(i))
             if k % hb_every == 0:

@@ -9,11 +9,40 @@ one chunk is ever held. The CSV bytes are those ``Recorder.write_csv`` writes.
 from __future__ import annotations
 
 import csv
+import signal
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 from sil.metrics import DesyncStats
 from sil.record import COLUMNS, ESTIMATE_COLUMNS
 from sil.run_stats import CHUNK_TICKS, RunStats, chunks_of_rows
+
+
+@contextmanager
+def uninterrupted():
+    """Defer SIGINT / SIGTERM (Ctrl-C, the harness's stop) until the block is done, so
+    an interrupt never lands between writing rows and counting them. Python runs
+    signal handlers in the main thread whichever thread the signal hit, so the
+    handlers are swapped for one that only notes the signal; the note is replayed
+    after the block. Off the main thread this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for signum in caught[:1]:   # as if it came now
+            handler = old[signum]
+            if callable(handler):
+                handler(signum, None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 class RunWriter:
@@ -52,6 +81,10 @@ class RunWriter:
         """Nothing to do now: ``finish`` drops a tick not every vehicle finished."""
 
     def _flush(self, n_rows: int) -> None:
+        with uninterrupted():
+            self._write(n_rows)
+
+    def _write(self, n_rows: int) -> None:
         rows, self.rows = self.rows[:n_rows], self.rows[n_rows:]
         if not rows:
             return

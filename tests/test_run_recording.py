@@ -139,20 +139,25 @@ def test_killed_cpf_run_leaves_rows_and_says_it_was_running(tmp_path):
 
 
 def test_interrupted_inprocess_run_keeps_streamed_rows(tmp_path):
-    """SIGINT (Ctrl-C) 2 s into a long in-process run: status interrupted, rows kept,
-    metrics computed over what was recorded."""
+    """SIGINT (Ctrl-C) once a long in-process run has streamed its first chunk: status
+    interrupted, every whole tick kept (also those after the last chunk), metrics
+    computed over what was recorded."""
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
                              "--mode", "inprocess", "--duration", "5000", "--out", str(out),
                              "--quiet", "--no-plots"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    time.sleep(2.0)
+    ts, deadline = out / "timeseries.csv", time.monotonic() + 120
+    while not (ts.exists() and ts.stat().st_size > 100_000) and time.monotonic() < deadline:
+        assert proc.poll() is None
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     m = json.loads((out / "metrics.json").read_text())
     rows = sum(1 for _ in (out / "timeseries.csv").open()) - 1
-    assert m["status"] == "interrupted" and rows == round(m["sim_time_s"] * 10) * 3 > 0
+    assert m["status"] == "interrupted"
+    assert rows == round(m["sim_time_s"] * 10) * 3 >= run_stats.CHUNK_TICKS * 3
     assert m["broadcasts_total"] >= 0 and m["formation_error_rms_m"] > 0
 
 
@@ -180,3 +185,30 @@ def test_merge_joins_on_ticks_every_node_has_and_names_a_record_stopping_short(t
     why = stopped_short(stats, 200, 100_000)
     assert why.startswith("failed:") and "autopilot-2 at t = 15 s" in why and "plant" not in why
     assert stopped_short(stats, 150, 100_000) is None
+
+
+def test_ledger_streamed_in_batches_equals_the_sorted_whole(tmp_path):
+    """take_settled batches (as a long run makes them) concatenate to sorted_ledger();
+    the channel keeps only what is unsettled; counts cover every record."""
+    loaded = load_scenario(PAPER / "strategy2-delay-taumax.toml", ["run.duration_s=200.0"])
+    whole = simulate(loaded).channel
+    batches, sizes = [], []
+    part = simulate(loaded, ledger=lambda records: (batches.extend(records),
+                                                    sizes.append(len(records))))
+    part_rest = part.channel.take_settled(float("inf"))
+    assert [r.as_dict() for r in batches + part_rest] == [r.as_dict() for r in whole.sorted_ledger()]
+    assert len(sizes) == 2 and sizes[1] > 0 and len(part_rest) < len(whole.ledger)
+    assert part.channel.counts() == whole.counts()
+    assert part.channel.ledger == []
+
+
+def test_an_interrupt_during_a_flush_waits_for_its_end():
+    from sil.run_writer import uninterrupted
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with uninterrupted():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)          # the handler would have run here
+            done.append("written and counted")
+    assert done == ["written and counted"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 from autopilot.core.coordinator import CoordinationParams
+from autopilot.core.kalman_observer import KalmanTuning
 from autopilot.core.observer import ObserverGains, SwayModel
 from autopilot.core.outer_loop import OuterLoopGains
 from autopilot.core.paths import CompositePath, ConstantSpeed, LanePath, Line, lawnmower
@@ -29,6 +30,21 @@ def control_period_us(scn: Scenario) -> int:
     return round(1e6 / scn.run.control_rate_hz)
 
 
+def kalman_tuning(scn: Scenario) -> KalmanTuning | None:
+    """The Kalman filter's noise levels from the scenario (None: observer (6)).
+
+    sigma_p = noise.position_m; sigma_w^2 = noise.surge_mps^2 + (path.speed_mps *
+    noise.heading)^2 + observer.kalman_model_velocity_mps^2 (surge noise along the
+    heading, heading noise across it at the path speed, the model's own error)."""
+    ob, n = scn.observer, scn.noise
+    if ob.kind != "kalman":
+        return None
+    sigma_w = math.sqrt(n.surge_mps ** 2 + (scn.path.speed_mps * math.radians(n.heading_deg)) ** 2
+                        + ob.kalman_model_velocity_mps ** 2)
+    return KalmanTuning(n.position_m, sigma_w, ob.kalman_current_walk_mps_per_sqrt_s,
+                        ob.kalman_current0_mps)
+
+
 def autopilot_config(loaded: LoadedScenario, vehicle_id: int) -> AutopilotConfig:
     scn = loaded.scenario
     vehicle = next(v for v in scn.vehicles if v.id == vehicle_id)
@@ -50,6 +66,8 @@ def autopilot_config(loaded: LoadedScenario, vehicle_id: int) -> AutopilotConfig
         neighbours_of=scn.neighbours_of(),
         gamma0={v.id: v.initial.gamma_m for v in scn.vehicles},
         dt_us=control_period_us(scn),
+        kalman=kalman_tuning(scn),
+        control_position=ob.control_position,
     )
 
 

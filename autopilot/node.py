@@ -5,6 +5,8 @@ One ``step`` per control tick at the measurement's sim time t_k:
 2. compute e, v_tilde_d (eq. 13/15), v_d (eq. 3) and u_d (eq. 8/11) from the
    measurement and the observer state at t_k; this is the setpoint of tick k,
 3. advance observer (eq. 6), gamma (eq. 7 or 10) and estimators (eq. 14) to t_k+1,
+   (with the Kalman observer, its update with the measurement at t_k comes first,
+   before step 2, and its prediction to t_k+1 here),
 4. decide the broadcast of gamma(t_k+1), stamped t_k+1, so that with zero delay
    the neighbours apply it at t_k+1, exactly when the sender does.
 The node reads time only from the measurements it is given.
@@ -14,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from autopilot.core.coordinator import CoordinationParams, Coordinator
+from autopilot.core.kalman_observer import KalmanObserver, KalmanTuning
 from autopilot.core.observer import (ObserverGains, SwayModel, current_in_body,
                                      initial_observer_state, observer_step)
 from autopilot.core.outer_loop import (OuterLoopGains, gamma_accel_strategy2,
@@ -37,6 +40,8 @@ class AutopilotConfig:
     neighbours_of: dict          # vehicle id -> neighbour ids (the topology)
     gamma0: dict                 # vehicle id -> gamma_i(0), known to all at start
     dt_us: int                   # control period [us]
+    kalman: KalmanTuning | None = None   # None: observer (6); else the Kalman filter
+    control_position: str = "measured"   # or "estimate": e from the observer's position
 
 
 class Telemetry:
@@ -58,6 +63,8 @@ class AutopilotNode:
         self.gamma = float(cfg.gamma0[cfg.vehicle_id])
         self.gamma_dot = cfg.speed_profile.speed(self.gamma)  # Strategy II state
         self.est = None
+        self.kalman = None if cfg.kalman is None else \
+            KalmanObserver(cfg.kalman, cfg.sway_model, self.dt)
         self.seq = 0
         self.tick = None
         self.sent_stamp_us = -1   # stamp of the last gamma message sent
@@ -102,8 +109,12 @@ class AutopilotNode:
             raise ValueError(f"vehicle {cfg.vehicle_id}: tick {tick} after {self.tick}: "
                              "time must advance")
         self.tick = tick
+        kf = self.kalman
         if self.est is None:
-            self.est = initial_observer_state(meas.x_m, meas.y_m)
+            self.est = initial_observer_state(meas.x_m, meas.y_m) if kf is None \
+                else kf.start(meas.x_m, meas.y_m)
+        elif kf is not None:
+            self.est = kf.correct(meas.x_m, meas.y_m)       # posterior at t_k
         t_now = meas.t_us * 1e-6
         self.coordinator.apply_due(t_now)
         if inbox:
@@ -115,7 +126,10 @@ class AutopilotNode:
 
         x, y, psi = meas.x_m, meas.y_m, meas.heading_rad
         x_d, y_d, dx, dy = cfg.lane.point_and_derivative(self.gamma)
-        e = position_error(x, y, psi, x_d, y_d)
+        if cfg.control_position == "estimate":
+            e = position_error(self.est[0], self.est[1], psi, x_d, y_d)
+        else:
+            e = position_error(x, y, psi, x_d, y_d)
         v_bar = cfg.speed_profile.speed(self.gamma)
         v_tilde = self.coordinator.correction(self.gamma)
         v_d = v_bar + v_tilde                                  # eq. (3)
@@ -125,8 +139,11 @@ class AutopilotNode:
                      v_tilde, u_d, r_d, x_d, y_d, self.est[2], self.est[3],
                      self.est[4], int(self.sent_stamp_us == meas.t_us))
 
-        self.est = observer_step(self.est, x, y, psi, meas.surge_mps, meas.yaw_rate_rps,
-                                 cfg.observer, cfg.sway_model, self.dt)
+        if kf is None:
+            self.est = observer_step(self.est, x, y, psi, meas.surge_mps, meas.yaw_rate_rps,
+                                     cfg.observer, cfg.sway_model, self.dt)
+        else:
+            self.est = kf.predict(psi, meas.surge_mps, meas.yaw_rate_rps)  # prior at t_k+1
         if cfg.strategy == 1:
             self.gamma += self.dt * gamma_rate_strategy1(v_bar, v_tilde)
         else:

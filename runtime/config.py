@@ -96,8 +96,22 @@ class InnerLoopCfg(Section):
 
 
 class ObserverCfg(Section):
+    # "eq6": the paper's observer (6), gains below; "kalman": a Kalman filter on the same
+    # inputs (autopilot/core/kalman_observer.py), R from noise.position_m, Q from
+    # noise.surge_mps, noise.heading_deg at path.speed_mps and the kalman_* keys
+    kind: Literal["eq6", "kalman"] = "eq6"
     k_p_per_s: PosPair = [1.0, 1.0]
     k_c_per_s2: PosPair = [0.2, 0.2]
+    # 1 sigma of the water-relative velocity model's own error (sway estimate, inputs
+    # held over a period), added in quadrature to the surge and heading noise [m/s]
+    kalman_model_velocity_mps: Annotated[NonNeg, Field(le=10)] = 0.02
+    # the current's random walk: how fast the estimate may move [m/s per sqrt(s)]
+    kalman_current_walk_mps_per_sqrt_s: Annotated[Pos, Field(le=10)] = 0.002
+    # prior 1 sigma of the current, started at zero [m/s]
+    kalman_current0_mps: Annotated[Pos, Field(le=10)] = 0.5
+    # the position the outer loop's error e uses: the measured one (the paper's laws)
+    # or the observer's estimate (eq6: p_hat of (6a); kalman: the filtered position)
+    control_position: Literal["measured", "estimate"] = "measured"
 
 
 class CoordinationCfg(Section):

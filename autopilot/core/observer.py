@@ -56,14 +56,19 @@ def observer_rates(est: ObserverState, x: float, y: float, psi: float, u_r: floa
     x_hat, y_hat, vcx, vcy, v_hat = est
     c, s = math.cos(psi), math.sin(psi)
     ex, ey = x - x_hat, y - y_hat
-    d_v = -model.Y_v - model.Y_vv * abs(v_hat)
     return (
         u_r * c - v_hat * s + vcx + gains.k_px * ex,
         u_r * s + v_hat * c + vcy + gains.k_py * ey,
         gains.k_cx * ex,
         gains.k_cy * ey,
-        (-model.m_u * u_r * r - d_v * v_hat) / model.m_v,
+        sway_rate(v_hat, u_r, r, model),
     )
+
+
+def sway_rate(v_hat: float, u_r: float, r: float, model: SwayModel) -> float:
+    """Eq. (6c): d v_hat_r / dt = (-m_u u_r r - d_v(v_hat_r) v_hat_r) / m_v  [m/s^2]."""
+    d_v = -model.Y_v - model.Y_vv * abs(v_hat)
+    return (-model.m_u * u_r * r - d_v * v_hat) / model.m_v
 
 
 def observer_step(est: ObserverState, x: float, y: float, psi: float, u_r: float,

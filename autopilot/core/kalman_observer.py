@@ -39,8 +39,8 @@ state. The autopilot process drops such measurements before the node already
 
 numpy and filterpy (``filterpy.kalman.KalmanFilter``) do the matrix work: ``predict``
 with the constant F, B, Q and the input w, ``update`` with the constant H and R (its
-2 x 2 innovation covariance inverted in closed form). Per tick ~15 us against ~1.4 us
-for eq. (6) in plain floats (docs/observers.md).
+2 x 2 innovation covariance inverted in closed form). Per tick ~18 us against ~1.3 us
+for eq. (6) in plain floats, 14-16x (docs/observers.md).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The ``cpf`` command line: ``cpf run SCENARIO`` (more subcommands as nodes arrive).
+"""The ``cpf`` command line: ``cpf run SCENARIO``, ``cpf sweep``, and the nodes on their own.
 
 Exit status: 0 success, 2 bad input (config, arguments, output directory),
 1 a failure while running, 130 interrupted.
@@ -16,6 +16,26 @@ examples:
   cpf run configs/paper/strategy2-event.toml
   cpf run configs/paper/strategy1-event.toml --seed 2 --out runs/s1-seed2
   cpf run configs/paper/strategy2-event.toml --duration 60 --set coordination.epsilon2_m=0.5
+"""
+
+SWEEP_EXAMPLES = """\
+examples:
+  cpf sweep configs/paper/strategy2-event.toml --seeds 1-100
+  cpf sweep configs/paper/strategy2-event.toml --seeds 1-20 \\
+      --grid coordination.epsilon2_m=0.1,0.5,1 --grid coordination.mode=event,periodic
+  cpf sweep --file study.toml --jobs 2 --out runs/study
+  cpf sweep configs/paper/strategy2-event.toml --seeds 1-100 --scheduler tcp://scheduler-host:8786
+
+Each run is a 'cpf run' in a subprocess, written to OUT/runs/<run-id> (id: the setting's
+overrides and the seed, e.g. coordination.epsilon2_m=0.5-seed7); OUT/summary.csv has one
+row per run, OUT/plots/ a box plot per main metric (one box per setting). Run it again
+to resume: completed runs with the same spec are kept, the others are redone.
+A sweep file (TOML): scenario (relative to the file), mode, seeds, duration_s, set
+(a table of overrides for every run), [grid] (key = [values]) and [[points]] (override
+sets, each combined with every grid point).
+With --scheduler, every Dask worker needs this package installed (pip install
+'cpf-sil[dask]', or the repository on its path); files go to and from the workers as
+bytes, no shared file system is needed.
 """
 
 
@@ -56,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(repeatable; list items by index: vehicles.0.lane_offset_m=5)")
     run.add_argument("--no-plots", action="store_true", help="skip plots/ (faster)")
     run.add_argument("--quiet", action="store_true", help="no progress display or summary")
+    add_sweep_parser(sub)
     for role, text in (("plant", "a vehicle's SIL plant (dynamics, inner loop, sensors) "
                                  "answering over MAVLink"),
                        ("autopilot", "a vehicle's CPF autopilot (observer, outer loop, "
@@ -81,6 +102,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def add_sweep_parser(sub) -> None:
+    sweep = sub.add_parser(
+        "sweep", help="run a scenario for many seeds and settings (local pool or Dask)",
+        description="Monte Carlo sweep: settings (a --grid and/or the override sets of a "
+                    "sweep file) x --seeds, each run a 'cpf run' subprocess. Everything is "
+                    "validated before any run starts (bad input: exit 2, nothing run).",
+        epilog=SWEEP_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sweep.add_argument("scenario", type=Path, nargs="?", help="scenario TOML file")
+    sweep.add_argument("--file", type=Path, default=None,
+                       help="sweep file (TOML); --seeds, --mode, --duration given here replace "
+                            "its values, --set and --grid add to them")
+    sweep.add_argument("--seeds", default=None, metavar="A-B[,C,...]",
+                       help="seeds, e.g. 1-100 or 1,2,5 (at most 10000 runs in all)")
+    sweep.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                       help="a scenario key and its values; several --grid make every "
+                            "combination (commas inside [...] belong to the value)")
+    sweep.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="KEY=VALUE", help="override a scenario key in every run")
+    sweep.add_argument("--mode", choices=["inprocess", "lockstep"], default=None,
+                       help="mode of every run (default inprocess; lockstep runs pick free "
+                            "ports, so they can run side by side)")
+    sweep.add_argument("--duration", type=float, default=None, metavar="S",
+                       help="run.duration_s of every run [s]")
+    sweep.add_argument("--jobs", type=int, default=None, metavar="N",
+                       help="runs at once on this machine (default: the number of cores); "
+                            "ignored with --scheduler (the cluster's threads decide)")
+    sweep.add_argument("--out", type=Path, default=None,
+                       help="sweep directory (default runs/sweep-<scenario name or file "
+                            "stem>); an existing one is resumed")
+    sweep.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run on this Dask scheduler (e.g. tcp://host:8786) instead of "
+                            "locally; workers need this package installed")
+    sweep.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                       help="how long to try to reach --scheduler (default 10 s)")
+    sweep.add_argument("--run-timeout", type=float, default=None, metavar="S",
+                       help="stop a run that takes longer (wall clock) and record it failed")
+    sweep.add_argument("--run-plots", action="store_true",
+                       help="also each run's own plots/ (slower; the sweep's plots are always made)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress display or digest")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -91,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             from runtime.run_command import run_command
             return run_command(args)
+        if args.command == "sweep":
+            from runtime.sweep_command import sweep_command
+            return sweep_command(args)
         from runtime.node_command import node_command
         return node_command(args)
     except ConfigError as exc:

@@ -68,6 +68,15 @@ def simulate(loaded, mode: str, tmp, show: bool):
         return simulate_inprocess(loaded, lambda k: bar.update(k - bar.n))
 
 
+def check_runnable(scn, mode: str) -> None:
+    """ConfigError if a valid scenario still cannot run in ``mode`` (also used by ``cpf sweep``
+    to refuse a sweep before any run starts)."""
+    scn.check_mode(mode)
+    if scn.run.duration_s * scn.run.control_rate_hz < 1.0:
+        raise ConfigError(f"run.duration_s = {scn.run.duration_s} is shorter than one control "
+                          f"period (1 / run.control_rate_hz = {1.0 / scn.run.control_rate_hz:g} s)")
+
+
 def run_command(args) -> int:
     """Exit status: 0 completed, 130 interrupted, 1 failed; the run directory is written
     in every case, with metrics.json ``status`` saying which."""
@@ -76,10 +85,7 @@ def run_command(args) -> int:
     signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
     scn = loaded.scenario
-    scn.check_mode(args.mode)
-    if scn.run.duration_s * scn.run.control_rate_hz < 1.0:
-        raise ConfigError(f"run.duration_s = {scn.run.duration_s} is shorter than one control "
-                          f"period (1 / run.control_rate_hz = {1.0 / scn.run.control_rate_hz:g} s)")
+    check_runnable(scn, args.mode)
     out = prepare_out_dir(args.out if args.out is not None else default_out_dir(loaded),
                           args.overwrite)
     show = not args.quiet and sys.stderr.isatty()

@@ -1,7 +1,8 @@
 """Benchmarks measured side by side in one run (machines here are shared and noisy).
 
     python tools/bench.py [--repeat 3] [--duration 520] [--modes bare,inprocess,lockstep]
-                          [--realtime-s 20] [--json FILE]
+                          [--realtime-s 20] [--fleet 3,8,16,32,64] [--topology chain]
+                          [--sweep-runs N --sweep-jobs 1,2 [--sweep-png FILE]] [--json FILE]
 
 1. ``bare``: three vehicles, only the plant's RK4 at the plant rate and a trivial
    control law (proportional surge force, zero torque): the floor for any
@@ -13,12 +14,23 @@
    the autopilots' wall time went (waiting for the router, for the plant, own work).
 4. ``realtime`` (only with --realtime-s S > 0): an S-second run on the wall clock;
    reports pace (wall / sim of the plants' loops), deadline misses, jitter p99.
+5. ``--fleet 3,8,...``: the chosen modes (bare, inprocess, lockstep) for fleets of each
+   size made by tools/fleet.py (``fleet_scenario(n, --topology)``, written to a temp
+   TOML); reports speed and the per-vehicle cost in vehicle-sim-seconds per wall second
+   (n x sim / wall: flat in n means the cost per vehicle does not grow with the fleet).
+6. ``--sweep-runs N --sweep-jobs 1,2``: sweep throughput. One ``cpf run`` subprocess of
+   the paper scenario (in-process, as a sweep runs it) gives one run's wall time t1; then
+   ``cpf sweep --seeds 1-N --jobs J`` for each J (wall T_J, summary and plots included):
+   runs per minute 60 N / T_J and parallel efficiency N t1 / (J T_J). ``--sweep-png``
+   draws runs/min against jobs with the ideal line 60 J / t1.
 Speeds are simulated seconds per wall second; the best of ``--repeat`` is kept.
+``--modes none`` measures none of 1-3 (e.g. for a sweep-throughput run alone).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -26,6 +38,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))   # fleet.py
 
 import tomli_w  # noqa: E402
 
@@ -57,10 +70,10 @@ def inprocess(loaded) -> dict:
     return {"wall_s": simulate(loaded).wall_time_s}
 
 
-def processes(loaded, mode: str, overrides) -> dict:
+def processes(loaded, mode: str, overrides, scenario: Path = SCENARIO) -> dict:
     from sil.multiprocess import simulate_processes
     ids = [v.id for v in loaded.scenario.vehicles]
-    loaded = load_scenario(SCENARIO, overrides + [f"endpoints.base_port={free_port_base(ids)}"])
+    loaded = load_scenario(scenario, overrides + [f"endpoints.base_port={free_port_base(ids)}"])
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         with (tmp / "scenario.resolved.toml").open("wb") as f:
@@ -69,6 +82,94 @@ def processes(loaded, mode: str, overrides) -> dict:
     keep = ("loop_cpu_us_per_tick", "autopilot_time_split_s", "deadline_misses",
             "loop_jitter_p99_ms", "pace", "delivery_lateness_p99_ms")
     return {"wall_s": result.wall_time_s, **{k: result.extra[k] for k in keep if k in result.extra}}
+
+
+def fleet_axis(sizes, modes, topology: str, overrides, repeat: int) -> dict:
+    """Speed and per-vehicle cost (vehicle-sim-s per wall s) of each mode per fleet size."""
+    from fleet import fleet_scenario
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            path = Path(tmp) / f"fleet{n}.toml"
+            with path.open("wb") as f:
+                tomli_w.dump(fleet_scenario(n, topology), f)
+            loaded = load_scenario(path, overrides)
+            sim_s = loaded.scenario.run.duration_s
+            runners = {"bare": lambda: bare_loop(loaded), "inprocess": lambda: inprocess(loaded),
+                       "lockstep": lambda: processes(loaded, "lockstep", overrides, path)}
+            for mode in modes:
+                r = best_of(runners[mode], repeat)
+                r = {"wall_s": r["wall_s"], "speed_x_realtime": sim_s / r["wall_s"],
+                     "vehicle_s_per_s": n * sim_s / r["wall_s"]}
+                out.setdefault(mode, {})[n] = r
+                print(f"fleet {n:3d} {mode:10s} {r['wall_s']:8.3f} s wall  "
+                      f"{r['speed_x_realtime']:8.1f}x real time  "
+                      f"{r['vehicle_s_per_s']:8.0f} vehicle-s/s", flush=True)
+    return out
+
+
+def _cpf(*args) -> float:
+    """Wall time of one ``cpf ...`` subprocess (cwd = the repository: its code runs)."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "runtime.cli", *args], cwd=ROOT, check=True,
+                   stdout=subprocess.DEVNULL, timeout=3600)
+    return time.perf_counter() - t0
+
+
+def sweep_throughput(n_runs: int, jobs_list, overrides_args, repeat: int) -> dict:
+    """One run's wall time (best of ``repeat`` cpf run subprocesses) and, per jobs value,
+    the wall time of an n_runs-seed cpf sweep, its runs per minute and efficiency."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t1 = min(_cpf("run", str(SCENARIO), "--mode", "inprocess", "--seed", "1", "--quiet",
+                      "--no-plots", "--out", f"{tmp}/one-{k}", *overrides_args)
+                 for k in range(repeat))
+        print(f"one cpf run (subprocess, in-process mode): {t1:.2f} s wall", flush=True)
+        out = {"runs": n_runs, "one_run_wall_s": t1, "jobs": {}}
+        for jobs in jobs_list:
+            wall = _cpf("sweep", str(SCENARIO), "--seeds", f"1-{n_runs}", "--jobs", str(jobs),
+                        "--out", f"{tmp}/sweep-j{jobs}", "--quiet", *overrides_args)
+            r = {"wall_s": wall, "runs_per_min": 60.0 * n_runs / wall,
+                 "efficiency": n_runs * t1 / (jobs * wall)}
+            out["jobs"][jobs] = r
+            print(f"sweep {n_runs} runs, {jobs} jobs: {wall:7.1f} s wall  "
+                  f"{r['runs_per_min']:6.1f} runs/min  efficiency {r['efficiency']:.2f}",
+                  flush=True)
+    return out
+
+
+def plot_sweep(path: Path, sweep: dict) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    jobs = sorted(sweep["jobs"])
+    rate = [sweep["jobs"][j]["runs_per_min"] for j in jobs]
+    ideal = [60.0 * j / sweep["one_run_wall_s"] for j in jobs]
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.plot(jobs, ideal, "--", color="grey", label="ideal: jobs x 60 / one run's wall time")
+    ax.plot(jobs, rate, "o-", label=f"cpf sweep, {sweep['runs']} runs")
+    for j, r in zip(jobs, rate):
+        ax.annotate(f"eff. {sweep['jobs'][j]['efficiency']:.2f}", (j, r),
+                    textcoords="offset points", xytext=(6, -12), fontsize=8)
+    ax.set_xticks(jobs)
+    ax.set_xlabel("jobs (cores used)")
+    ax.set_ylabel("runs per minute")
+    ax.set_title("sweep throughput, paper scenario (in-process runs)", fontsize=10)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _ints(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"bench: {what} {text!r}: expected whole numbers, e.g. 1,2") from None
+    if not values or min(values) < 1:
+        raise SystemExit(f"bench: {what} {text!r}: expected numbers >= 1")
+    return values
 
 
 def best_of(fn, repeat: int) -> dict:
@@ -80,17 +181,30 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--duration", type=float, default=None, help="override run.duration_s")
-    ap.add_argument("--modes", default="bare,inprocess,lockstep")
+    ap.add_argument("--modes", default="bare,inprocess,lockstep",
+                    help="comma-separated bare, inprocess, lockstep, or none")
     ap.add_argument("--realtime-s", type=float, default=0.0, help="also run real time for S s")
+    ap.add_argument("--fleet", default=None, metavar="N,N,...",
+                    help="also measure the modes for fleets of these sizes (tools/fleet.py)")
+    ap.add_argument("--topology", default="chain", help="fleet topology (chain, ring, star)")
+    ap.add_argument("--sweep-runs", type=int, default=0, metavar="N",
+                    help="also measure an N-run seed sweep's throughput")
+    ap.add_argument("--sweep-jobs", default="1,2", metavar="J,J,...",
+                    help="jobs values of the sweep throughput (default 1,2)")
+    ap.add_argument("--sweep-png", type=Path, default=None, help="runs/min vs jobs figure")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = ap.parse_args(argv)
+    modes = [] if args.modes in ("none", "") else args.modes.split(",")
+    unknown = set(modes) - {"bare", "inprocess", "lockstep"}
+    if unknown:
+        ap.error(f"--modes: unknown {', '.join(sorted(unknown))} (bare, inprocess, lockstep, none)")
     overrides = [] if args.duration is None else [f"run.duration_s={args.duration!r}"]
     loaded = load_scenario(SCENARIO, overrides)
     sim_s = loaded.scenario.run.duration_s
     runners = {"bare": lambda: bare_loop(loaded), "inprocess": lambda: inprocess(loaded),
                "lockstep": lambda: processes(loaded, "lockstep", overrides)}
     results = {}
-    for name in args.modes.split(","):
+    for name in modes:
         r = best_of(runners[name], args.repeat)
         r["speed_x_realtime"] = sim_s / r["wall_s"]
         results[name] = r
@@ -113,6 +227,17 @@ def main(argv=None) -> int:
         print(f"realtime {args.realtime_s:g} s: pace {r['pace']:.4f} (goal <= 1.03), "
               f"deadline misses {r['deadline_misses']}, jitter p99 {r['loop_jitter_p99_ms']:.2f} ms "
               f"(goal < 5), router lateness p99 {r['delivery_lateness_p99_ms']:.2f} ms")
+    if args.fleet:
+        results["fleet"] = fleet_axis(_ints(args.fleet, "--fleet"), modes or ["inprocess"],
+                                      args.topology, overrides, args.repeat)
+    if args.sweep_runs > 0:
+        extra = [] if args.duration is None else ["--duration", repr(args.duration)]
+        sweep = sweep_throughput(args.sweep_runs, _ints(args.sweep_jobs, "--sweep-jobs"),
+                                 extra, args.repeat)
+        results["sweep"] = sweep
+        if args.sweep_png:
+            plot_sweep(args.sweep_png, sweep)
+            print(f"sweep figure: {args.sweep_png}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0

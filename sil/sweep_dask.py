@@ -5,10 +5,11 @@ system is assumed): the run's scenario resolved on the client (every override, t
 seed and the duration applied, every default filled in) with its vehicle files beside
 it. The task writes them to a temporary directory on the worker, runs ``cpf run`` on
 them in a subprocess exactly as the local pool does, and returns the run directory as
-a tar.gz (level 1: 6 MB in 0.2 s, not 0.8 s); the client unpacks it under OUT/runs/<run-id>. Running a resolved scenario
-gives the same numbers as running the scenario it was resolved from (scenario.resolved.toml
-repeats a run, tests/test_cli.py); the client puts its own resolved file back in place
-of the worker's, whose vehicle paths were the worker's temporary ones.
+a tar.gz (gzip level 1: a 6 MB run in 0.2 s rather than 0.8 s at the default level); the
+client unpacks it under OUT/runs/<run-id>. A resolved scenario gives the numbers of the
+scenario it was resolved from (scenario.resolved.toml repeats a run, tests/test_cli.py);
+the client puts its own resolved file back in place of the worker's, whose vehicle paths
+were the worker's temporary ones.
 
 Workers need this package installed (``pip install '.[dask]'``) and import it from
 their cwd or site-packages. A Ctrl-C sets a Dask Event that every task polls: it stops

@@ -1,23 +1,16 @@
 """Builds an autopilot's configuration from a validated scenario (start-up only)."""
 from __future__ import annotations
 
-import math
-
 from autopilot.core.coordinator import CoordinationParams
 from autopilot.core.observer import ObserverGains, SwayModel
 from autopilot.core.outer_loop import OuterLoopGains
-from autopilot.core.paths import CompositePath, ConstantSpeed, LanePath, Line, lawnmower
+from autopilot.core.paths import CompositePath, ConstantSpeed, LanePath
 from autopilot.node import AutopilotConfig, AutopilotNode
 from runtime.config import LoadedScenario, Scenario
 
 
 def centre_path(scn: Scenario) -> CompositePath:
-    p = scn.path
-    heading = math.radians(p.heading_deg)
-    x0, y0 = p.origin_m
-    if p.type == "line":
-        return CompositePath([Line(x0, y0, heading, p.leg_length_m)])
-    return lawnmower(p.leg_length_m, p.turn_radius_m, p.legs, p.first_turn, x0, y0, heading)
+    return scn.path.centre()
 
 
 def lanes(scn: Scenario) -> dict[int, LanePath]:

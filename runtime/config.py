@@ -8,12 +8,15 @@ merge key by key, anything else is replaced.
 """
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field, ValidationError, model_validator
 
+from autopilot.core.path_shapes import lane_fold, shape, waypoint_corners
+from autopilot.core.paths import CompositePath
 # the sections live in three modules; Scenario (here) assembles them
 from runtime.config_base import Edge, NonNeg, Pair, Pos, PosPair, Section
 from runtime.config_channel import ChannelCfg
@@ -46,7 +49,15 @@ class RunCfg(Section):
 
 
 class PathCfg(Section):
-    type: Literal["lawnmower", "line"] = "lawnmower"
+    """The centre path (autopilot/core/path_shapes.py). lawnmower: ``legs`` legs of
+    ``leg_length_m`` joined by semicircles of ``turn_radius_m``; line: one leg; circle:
+    ``laps`` laps of a circle of ``turn_radius_m``; waypoints: legs through
+    ``waypoints_m`` (absolute NED [m]; origin/heading/legs do not apply) with corners
+    rounded by arcs of ``turn_radius_m`` (the path passes near, not through, inner
+    waypoints). lawnmower and circle start at ``origin_m`` heading ``heading_deg`` and
+    turn first toward ``first_turn`` (+1: toward n, to starboard)."""
+
+    type: Literal["lawnmower", "line", "waypoints", "circle"] = "lawnmower"
     leg_length_m: Pos = 150.0
     turn_radius_m: Pos = 30.0
     legs: Annotated[int, Field(ge=1, le=100)] = 3
@@ -54,6 +65,31 @@ class PathCfg(Section):
     origin_m: Pair = [0.0, 0.0]
     heading_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
     speed_mps: Annotated[float, Field(gt=0, le=20)] = 1.25
+    waypoints_m: Annotated[list[Pair], Field(max_length=10000)] | None = None
+    laps: Annotated[float, Field(gt=0, le=100)] = 1.0
+
+    @model_validator(mode="after")
+    def _shape(self):
+        if self.type != "waypoints":
+            if self.waypoints_m is not None:
+                raise ValueError(f"path.waypoints_m is set but path.type = {self.type!r}: "
+                                 "waypoints are used only with path.type = 'waypoints'")
+            return self
+        if self.waypoints_m is None:
+            raise ValueError("path.type = 'waypoints' needs path.waypoints_m = [[x, y], ...] "
+                             "(NED [m], at least 2 waypoints)")
+        try:
+            waypoint_corners(self.waypoints_m, self.turn_radius_m)
+        except ValueError as exc:
+            raise ValueError(f"path.{exc}") from None
+        return self
+
+    def centre(self) -> CompositePath:
+        """The centre path p_c(gamma) this table describes."""
+        return shape(self.type, origin=tuple(self.origin_m), heading=math.radians(self.heading_deg),
+                     leg_length=self.leg_length_m, turn_radius=self.turn_radius_m,
+                     legs=self.legs, first_turn=self.first_turn, waypoints=self.waypoints_m,
+                     laps=self.laps)
 
 
 class InitialCfg(Section):
@@ -178,13 +214,18 @@ class Scenario(Section):
                 raise ValueError(f"topology.edges: edge [{i}, {j}] is listed twice (edges are "
                                  "undirected: [i, j] and [j, i] are the same edge)")
             seen.add(frozenset((i, j)))
-        if self.path.type == "lawnmower":
-            for k, v in enumerate(self.vehicles):
-                if abs(v.lane_offset_m) >= self.path.turn_radius_m:
-                    raise ValueError(
-                        f"vehicles[{k}].lane_offset_m = {v.lane_offset_m}: a lane offset must be "
-                        f"smaller than path.turn_radius_m = {self.path.turn_radius_m} in magnitude "
-                        "(the inner lane of a turn would fold back on itself)")
+        centre = self.path.centre()
+        for k, v in enumerate(self.vehicles):
+            fold = lane_fold(centre, v.lane_offset_m)
+            if fold is not None:
+                gamma, arc = fold
+                side = "starboard (n)" if arc.kappa > 0 else "port (-n)"
+                raise ValueError(
+                    f"vehicles[{k}].lane_offset_m = {v.lane_offset_m} (vehicle id {v.id}): the "
+                    f"lane is on the inside of the {side} turn of radius {arc.radius:g} m "
+                    f"(path.turn_radius_m = {self.path.turn_radius_m}) starting at gamma = "
+                    f"{gamma:.1f} m; a lane offset on the inside of a turn must be smaller than "
+                    "its radius in magnitude (the lane would fold back on itself)")
         lonely = [v for v in ids if not any(v in e for e in self.topology.edges)]
         if lonely:
             raise ValueError(f"topology.edges: vehicles {lonely} have no neighbour")

@@ -104,6 +104,10 @@ class CompositePath:
     def curvature(self, gamma: float) -> float:
         return self.at(gamma)[4]
 
+    def pieces(self) -> list[tuple[float, Segment]]:
+        """(gamma at the segment's start, segment) for every segment, in order."""
+        return list(zip(self._starts, self.segments))
+
 
 class LanePath:
     """Lane of a centre path offset by ``offset`` m along its normal (formations).

@@ -57,8 +57,7 @@ def test_lane_offset_checked_against_every_turn(overrides, d, ok):
         assert load_scenario(MAIN, args).scenario.vehicles[2].lane_offset_m == d
         return
     msg = error(MAIN, args)
-    for w in (f"vehicles[2].lane_offset_m = {d}", "vehicle id 3", "radius 30 m" if "40" not in
-              str(overrides) else "radius 40 m", "inside"):
+    for w in (f"vehicles[2].lane_offset_m = {d}", "vehicle id 3", "radius 30 m", "inside"):
         assert w in msg, msg
 
 

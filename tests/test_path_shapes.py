@@ -105,10 +105,11 @@ def test_path_passes_inside_the_inner_waypoint_at_the_predicted_distance(turn_de
     path = waypoint_path(pts, r)
     near = min(math.dist(path.at(path.length * k / 20000)[:2], corner) for k in range(20001))
     assert near == pytest.approx(r * (1 / math.cos(turn / 2) - 1), abs=1e-3)
-    # and on the inside: the closest point is on the side the route turns toward
+    # on the inside: the arc's midpoint is off the corner toward the side the route turns
+    # to, i.e. along +n of the incoming (northbound) leg, East, for a turn > 0
     arc = next(s for s in path.segments if isinstance(s, Arc))
     mid = arc.at(arc.length / 2)
-    assert (mid[0] - corner[0]) * math.sin(turn) < 0 or turn_deg < 0
+    assert (mid[1] - corner[1]) * math.copysign(1.0, turn) > 0
 
 
 def test_square_survey():

@@ -163,7 +163,8 @@ def write_outputs(out, loaded, result, args) -> dict:
         write_plots(out, loaded, result.recorder.stats)
         from sil.plot_links import plot_links
         ledger = [json.loads(line) for line in (out / "router.jsonl").read_text().splitlines()]
-        plot_links(out / "plots" / "links.png", ledger, f"{loaded.scenario.run.name}: link events")
+        plot_links(out / "plots" / "links.png", ledger, f"{loaded.scenario.run.name}: link events",
+                   duration_s=loaded.scenario.run.duration_s)
     return metrics
 
 

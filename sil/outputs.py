@@ -119,6 +119,8 @@ def plot_series(loaded: LoadedScenario, stats: RunStats) -> dict:
         "pf_distance_sum": p["dist"],
         "broadcasts": {i: p["sent"][:, c] for i, c in col.items()},
         "turn_mask": p["turn"],
+        "offsets": {x.id: x.lane_offset_m for x in scn.vehicles},   # snapshots in lane order
+        "delta_m": scn.outer_loop.delta_m,                          # the Σ-distance floor
         "title": f"{scn.run.name} (strategy {scn.outer_loop.strategy}, "
                  f"{scn.coordination.mode}, seed {scn.run.seed})",
     }

@@ -3,7 +3,9 @@
 One row per directed link ``src -> dst``; a thin line joins each message's send to
 its delivery (its length is the delay), a dot marks the delivery, a red cross a
 drop at its send time (the reason in the legend), a grey mark one still in flight
-at the end. Reads the ledger records (``router.jsonl`` rows as dicts).
+at the end. Reads the ledger records (``router.jsonl`` rows as dicts). The time axis
+spans the whole run (``duration_s``), not only the span of its messages, so a quiet end
+of the run shows as such.
 """
 from __future__ import annotations
 
@@ -14,7 +16,10 @@ KIND_NAMES = {0: "gamma", 1: "reply"}
 DROP_MARKERS = {"loss": "x", "outage": "s", "rate_limit": "d", "not_neighbour": "+"}
 
 
-def plot_links(out_png, ledger: list[dict], title: str = "") -> str:
+def plot_links(out_png, ledger: list[dict], title: str = "",
+               duration_s: float | None = None) -> str:
+    """Write the links figure of ``ledger`` to ``out_png``; time axis 0..``duration_s`` [s]
+    (0..last event without it). Returns the path."""
     links = sorted({(r["src"], r["dst"]) for r in ledger})
     fig = _new_fig((11.0, 1.0 + 0.55 * max(1, len(links))))
     ax = fig.add_subplot()
@@ -53,6 +58,9 @@ def plot_links(out_png, ledger: list[dict], title: str = "") -> str:
     ax.set_title(title or "link events (line: send → delivery)")
     ax.grid(True, axis="x", alpha=0.3)
     ax.autoscale(axis="x")
+    if duration_s is not None:
+        last = max((max(r["t_send"], r.get("t_deliver") or 0.0) for r in ledger), default=0.0)
+        ax.set_xlim(0.0, max(float(duration_s), last))
     if seen or any(segs.values()):
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return _save(fig, out_png)

@@ -28,11 +28,12 @@ def _lane(s, d):
     return np.column_stack([x, y]), b
 
 
-def synthetic_run(T=500, dt=1.0, speed=1.5, seed=0):
-    """A plausible 3-vehicle run; vehicle 3 never broadcasts."""
+def synthetic_run(T=500, dt=1.0, speed=1.5, seed=0, offsets=None):
+    """A plausible 3-vehicle run; vehicle 3 never broadcasts. ``offsets``: lane offset
+    per id (default -25, 0, 25 m, i.e. id order is lane order)."""
     rng = np.random.default_rng(seed)
     t = np.arange(T) * dt
-    offsets = {1: -25.0, 2: 0.0, 3: 25.0}
+    offsets = offsets or {1: -25.0, 2: 0.0, 3: 25.0}
     s_lane = np.linspace(0.0, 2 * L_STRAIGHT + np.pi * RADIUS, 3000)
     lanes, tracks, targets, ferr, pferr, bc = {}, {}, {}, {}, {}, {}
     s_c = speed * t
@@ -52,7 +53,8 @@ def synthetic_run(T=500, dt=1.0, speed=1.5, seed=0):
         "t": t, "lanes": lanes, "tracks": tracks, "targets": targets,
         "formation_error": ferr, "pf_error": pferr,
         "pf_distance_sum": sum(pferr.values()), "broadcasts": bc,
-        "turn_mask": turn, "title": "synthetic run",
+        "turn_mask": turn, "title": "synthetic run", "offsets": dict(offsets),
+        "delta_m": -3.0,
     }
 
 
@@ -128,3 +130,131 @@ def test_import_does_not_load_matplotlib():
     code = "import sys, sil.plots; assert 'matplotlib' not in sys.modules"
     root = Path(__file__).resolve().parents[1]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+# --- issue 11 item 5: what a printed figure needs -------------------------------------
+
+def _snapshots(fig):
+    ax = fig.axes[0]
+    lines = sorted((ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("snapshot-")),
+                   key=lambda ln: int(ln.get_gid().split("-")[1]))
+    labels = [a for a in ax.texts if (a.get_gid() or "").startswith("snapshot-label-")]
+    return lines, labels
+
+
+def test_snapshots_join_vehicles_in_lane_order_and_are_all_labelled():
+    """Ids not in lane order (2 is port, 3 centre, 1 starboard): once the fleet is aligned,
+    each snapshot is a straight segment (polyline length = end-to-end distance), which
+    joining by id would not be (it doubles back across the centre vehicle)."""
+    offsets = {1: 25.0, 2: -25.0, 3: 0.0}
+    run = synthetic_run(offsets=offsets)
+    fig = plots._fig_trajectories(run["lanes"], run["tracks"], run["targets"], run["t"], "",
+                                  60.0, offsets=offsets)
+    lines, labels = _snapshots(fig)
+    k_snap = plots._snapshot_indices(run["t"], 60.0)
+    assert len(lines) == len(k_snap) >= 8
+    assert len(labels) == len(lines)                       # every snapshot has its time
+    for line, label, k in zip(lines, labels, k_snap):
+        east = np.asarray(line.get_xdata())
+        np.testing.assert_allclose(east, [run["tracks"][v][k, 1] for v in (2, 3, 1)])
+        assert label.get_text() == f"{run['t'][k]:.0f} s"
+    late = [ln for ln, k in zip(lines, k_snap) if run["t"][k] > 200]   # converged by then
+    for line in late:
+        p = np.column_stack([line.get_xdata(), line.get_ydata()])
+        length = np.linalg.norm(np.diff(p, axis=0), axis=1).sum()
+        assert length < 1.02 * np.linalg.norm(p[-1] - p[0])
+    by_id = plots._fig_trajectories(run["lanes"], run["tracks"], run["targets"], run["t"],
+                                    "", 60.0)   # without offsets: id order, zig-zags
+    p = np.column_stack([_snapshots(by_id)[0][-1].get_xdata(), _snapshots(by_id)[0][-1].get_ydata()])
+    assert np.linalg.norm(np.diff(p, axis=0), axis=1).sum() > 1.5 * np.linalg.norm(p[-1] - p[0])
+
+
+def test_distance_floor_line_at_n_times_delta():
+    run = synthetic_run()
+    fig = plots._fig_errors(run["t"], run["formation_error"], run["pf_error"],
+                            run["pf_distance_sum"], "", delta_m=-3.0)
+    ax_b = fig.axes[1]
+    (floor,) = [ln for ln in ax_b.get_lines() if ln.get_gid() == "floor"]
+    np.testing.assert_allclose(floor.get_ydata(), 3 * 3.0)
+    assert floor.get_linestyle() == "--"
+    assert "n·|δ|" in floor.get_label() and "9 m" in floor.get_label()
+    assert floor.get_label() in ax_b.get_legend_handles_labels()[1]
+    fig = plots._fig_errors(run["t"], run["formation_error"], run["pf_error"],
+                            run["pf_distance_sum"], "")
+    assert not [ln for ln in fig.axes[1].get_lines() if ln.get_gid() == "floor"]
+
+
+def test_error_axes_cover_the_whole_run():
+    run = synthetic_run()
+    fig = plots._fig_errors(run["t"], run["formation_error"], run["pf_error"],
+                            run["pf_distance_sum"], "", delta_m=-3.0)
+    for ax in fig.axes[:2]:
+        lo, hi = ax.get_xlim()
+        assert lo <= run["t"][0] and hi >= run["t"][-1]
+
+
+def test_links_time_axis_spans_the_run_duration(tmp_path, monkeypatch):
+    """Messages stop at 390 s of a 520 s run: the axis still reaches 520 s."""
+    from sil import plot_links as pl
+
+    ledger = [{"src": s, "dst": d, "seq": k, "kind": 0, "t_send": t, "t_due": t,
+               "t_deliver": t + 0.1, "fate": "delivered"}
+              for k, t in enumerate((0.5, 40.0, 210.0, 390.0)) for s, d in ((1, 2), (2, 1))]
+    seen = {}
+    orig = pl._save
+    monkeypatch.setattr(pl, "_save", lambda fig, out: seen.setdefault("xlim", fig.axes[0].get_xlim())
+                        and orig(fig, out))
+    assert _is_png(pl.plot_links(tmp_path / "links.png", ledger, duration_s=520.0))
+    lo, hi = seen["xlim"]
+    assert lo <= 0.0 and hi >= 520.0
+
+
+def test_sigma_and_broadcast_events_have_distinct_colours_and_legend():
+    from matplotlib.colors import to_rgba
+
+    run = synthetic_run()
+    fig = plots._fig_communication(run["t"], run["broadcasts"], run["turn_mask"], "")
+    for vid in (1, 2):
+        ax = [a for a in fig.axes if a.get_title(loc="left").startswith(f"vehicle {vid}:")][0]
+        (sigma,) = [ln for ln in ax.get_lines() if ln.get_gid() == f"sigma-{vid}"]
+        (events,) = [c for c in ax.collections if c.get_gid() == f"events-{vid}"]
+        ev_rgba = tuple(np.asarray(events.get_color()).reshape(-1, 4)[0])
+        assert not np.allclose(to_rgba(sigma.get_color()), ev_rgba)
+    labels = fig.axes[0].get_legend().get_texts()
+    text = [t.get_text() for t in labels]
+    assert any(x.startswith("σ") for x in text) and any("broadcast" in x for x in text)
+
+
+def _line_run(length=650.0, T=520):
+    """A straight North path: three lanes 10 m apart, 650 m long."""
+    t = np.arange(T, dtype=float)
+    s = np.linspace(0.0, length, T)
+    offs = {1: 0.0, 2: 10.0, 3: -10.0}
+    lanes = {v: np.column_stack([np.linspace(0, length, 50), np.full(50, d)]) for v, d in offs.items()}
+    tracks = {v: np.column_stack([s, np.full(T, d)]) for v, d in offs.items()}
+    return lanes, tracks, tracks, t, offs
+
+
+def test_straight_path_map_is_not_a_sliver():
+    lanes, tracks, targets, t, offs = _line_run()
+    fig = plots._fig_trajectories(lanes, tracks, targets, t, "", 60.0, offsets=offs)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    (e0, e1), (n0, n1) = ax.get_xlim(), ax.get_ylim()
+    assert ax.get_aspect() == 1.0                                   # still to scale
+    assert (n1 - n0) / (e1 - e0) <= plots.MAX_MAP_RATIO + 1e-9      # room across the path
+    assert n0 <= 0.0 and n1 >= 650.0 and e0 <= -10.0 and e1 >= 10.0
+    box = ax.get_window_extent()
+    assert box.width / box.height >= 1.0 / plots.MAX_MAP_RATIO - 0.02
+    assert box.width >= 0.25 * fig.bbox.width
+
+
+def test_lawnmower_map_keeps_its_own_extent():
+    run = synthetic_run()
+    fig = plots._fig_trajectories(run["lanes"], run["tracks"], run["targets"], run["t"], "", 60.0)
+    ax = fig.axes[0]
+    (e0, e1), (n0, n1) = ax.get_xlim(), ax.get_ylim()
+    pts = np.concatenate(list(run["tracks"].values()) + list(run["lanes"].values()))
+    assert e0 <= pts[:, 1].min() and e1 >= pts[:, 1].max()
+    assert n0 <= pts[:, 0].min() and n1 >= pts[:, 0].max()
+    assert (e1 - e0) < 1.2 * np.ptp(pts[:, 1]) and (n1 - n0) < 1.2 * np.ptp(pts[:, 0])

@@ -1,4 +1,5 @@
-"""The ``cpf`` command line: ``cpf run SCENARIO`` (more subcommands as nodes arrive).
+"""The ``cpf`` command line: ``cpf run SCENARIO``, ``cpf overlay RUN_DIR...``, and the
+field nodes (``cpf plant``, ``cpf autopilot``, ``cpf router``).
 
 Exit status: 0 success, 2 bad input (config, arguments, output directory),
 1 a failure while running, 130 interrupted.
@@ -16,6 +17,15 @@ examples:
   cpf run configs/paper/strategy2-event.toml
   cpf run configs/paper/strategy1-event.toml --seed 2 --out runs/s1-seed2
   cpf run configs/paper/strategy2-event.toml --duration 60 --set coordination.epsilon2_m=0.5
+  cpf overlay runs/strategy1-event-seed1 runs/strategy2-event-seed1 --out s1-vs-s2.png
+"""
+
+OVERLAY_EXAMPLES = """\
+examples:
+  cpf run configs/paper/strategy1-event.toml --mode inprocess --out runs/s1
+  cpf run configs/paper/strategy2-event.toml --mode inprocess --out runs/s2
+  cpf overlay runs/s1 runs/s2 --out s1-vs-s2.png --labels "Strategy I,Strategy II"
+  cpf overlay runs/s2 runs/s2-continuous --out event-vs-continuous.pdf
 """
 
 
@@ -56,6 +66,24 @@ def build_parser() -> argparse.ArgumentParser:
                           "(repeatable; list items by index: vehicles.0.lane_offset_m=5)")
     run.add_argument("--no-plots", action="store_true", help="skip plots/ (faster)")
     run.add_argument("--quiet", action="store_true", help="no progress display or summary")
+    ov = sub.add_parser(
+        "overlay", help="overlay finished runs on one figure (the paper's Figs. 3-4)",
+        description="Draw two or more completed run directories on one figure, as the paper's\n"
+                    "Figs. 3-4 compare Strategy I with Strategy II: the trajectories of every\n"
+                    "run on one map (formation snapshots every 60 s in lane order), and against\n"
+                    "time the fleet-mean formation error and the sum of vehicle-to-target\n"
+                    "distances with its floor n*|delta|. Reads each run's scenario.resolved.toml,\n"
+                    "metrics.json and timeseries.csv (in chunks, decimated to <= 20000 ticks).\n"
+                    "A missing or unfinished run directory is an error (exit 2).",
+        epilog=OVERLAY_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ov.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
+                    help="run directories written by 'cpf run' (two or more)")
+    ov.add_argument("--out", type=Path, required=True, metavar="FILE",
+                    help="figure to write (.png, .pdf or .svg; replaced if it exists)")
+    ov.add_argument("--labels", default=None, metavar="A,B,...",
+                    help="legend label per run, comma-separated, in RUN_DIR order "
+                         "(default: scenario name, strategy, coordination mode, messages)")
+    ov.add_argument("--title", default="", help="figure title (default: the run names)")
     for role, text in (("plant", "a vehicle's SIL plant (dynamics, inner loop, sensors) "
                                  "answering over MAVLink"),
                        ("autopilot", "a vehicle's CPF autopilot (observer, outer loop, "
@@ -91,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             from runtime.run_command import run_command
             return run_command(args)
+        if args.command == "overlay":
+            from sil.overlay import overlay
+            labels = None if args.labels is None else [x.strip() for x in args.labels.split(",")]
+            print(overlay(args.run_dirs, args.out, labels, args.title))
+            return 0
         from runtime.node_command import node_command
         return node_command(args)
     except ConfigError as exc:

@@ -28,7 +28,7 @@ from sil.record import COLUMNS
 from sil.run_stats import CHUNK_TICKS, RunStats
 
 STYLES = ("-", "--", "-.", ":")
-DPI = 100   # the figure is large; 100 dpi keeps a PNG of two 520 s runs near 150 KB
+DPI = 100   # the figure is large; at 100 dpi a PNG of two 520 s runs is ~170 KB
 STRATEGY = {1: "I", 2: "II"}
 
 

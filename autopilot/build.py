@@ -1,6 +1,8 @@
 """Builds an autopilot's configuration from a validated scenario (start-up only)."""
 from __future__ import annotations
 
+import math
+
 from autopilot.core.coordinator import CoordinationParams
 from autopilot.core.kalman_observer import KalmanTuning
 from autopilot.core.observer import ObserverGains, SwayModel

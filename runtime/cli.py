@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "run on one map (formation snapshots every 60 s in lane order), and against\n"
                     "time the fleet-mean formation error and the sum of vehicle-to-target\n"
                     "distances with its floor n*|delta|. Reads each run's scenario.resolved.toml,\n"
-                    "metrics.json and timeseries.csv (in chunks, decimated to <= 20000 ticks).\n"
+                    "metrics.json and timeseries.csv (in chunks, decimated to <= 10000 ticks).\n"
                     "A missing or unfinished run directory is an error (exit 2).",
         epilog=OVERLAY_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ov.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",

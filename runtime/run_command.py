@@ -1,7 +1,6 @@
 """``cpf run``: load and validate, simulate in the chosen mode, write the run directory."""
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -171,9 +170,11 @@ def write_outputs(out, loaded, result, args) -> dict:
     write_status(out, metrics)
     if not args.no_plots and result.status == "completed":
         write_plots(out, loaded, result.recorder.stats)
-        from sil.plot_links import plot_links
-        ledger = [json.loads(line) for line in (out / "router.jsonl").read_text().splitlines()]
-        plot_links(out / "plots" / "links.png", ledger, f"{loaded.scenario.run.name}: link events",
+        from sil.plot_links import plot_links, read_ledger
+        ledger, every = read_ledger(out / "router.jsonl")
+        shown = "" if every == 1 else f" (every {every}th message shown)"
+        plot_links(out / "plots" / "links.png", ledger,
+                   f"{loaded.scenario.run.name}: link events{shown}",
                    duration_s=loaded.scenario.run.duration_s)
     return metrics
 

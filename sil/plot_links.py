@@ -9,8 +9,23 @@ of the run shows as such.
 """
 from __future__ import annotations
 
+import json
+import math
+from pathlib import Path
 
 from sil.plots import _new_fig, _save
+
+MAX_RECORDS = 20_000   # a long run's figure shows every k-th record (said in its title)
+
+
+def read_ledger(path: Path, max_records: int = MAX_RECORDS) -> tuple[list[dict], int]:
+    """(every k-th record of ``router.jsonl``, k): at most about ``max_records`` of them,
+    read line by line, so a long run's ledger never sits in memory whole."""
+    with Path(path).open() as f:
+        n = sum(1 for _ in f)
+    k = max(1, math.ceil(n / max_records))
+    with Path(path).open() as f:
+        return [json.loads(line) for i, line in enumerate(f) if i % k == 0], k
 
 KIND_NAMES = {0: "gamma", 1: "reply"}
 DROP_MARKERS = {"loss": "x", "outage": "s", "rate_limit": "d", "not_neighbour": "+"}
@@ -44,14 +59,19 @@ def plot_links(out_png, ledger: list[dict], title: str = "",
             xs = [b[0] for _, b in segs[kind]]
             ys = [b[1] for _, b in segs[kind]]
             ax.plot(xs, ys, "o", ms=2.5, color=color, label=f"{KIND_NAMES[kind]} delivered")
+    marks: dict[str, list] = {}   # one artist per kind of mark, however many records
     for r in ledger:
         y = row[(r["src"], r["dst"])] + (0.12 if r["kind"] == 1 else -0.12)
-        if r["fate"].startswith("dropped:"):
-            reason = r["fate"].split(":", 1)[1]
-            ax.plot([r["t_send"]], [y], DROP_MARKERS.get(reason, "x"), ms=5, color="tab:red",
+        if r["fate"].startswith("dropped:") or r["fate"] == "in_flight":
+            marks.setdefault(r["fate"], []).append((r["t_send"], y))
+    for fate, pts in sorted(marks.items()):
+        xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+        if fate == "in_flight":
+            ax.plot(xs, ys, "|", ms=7, color="grey", ls="none", label=label("in flight at end"))
+        else:
+            reason = fate.split(":", 1)[1]
+            ax.plot(xs, ys, DROP_MARKERS.get(reason, "x"), ms=5, color="tab:red", ls="none",
                     label=label(f"dropped: {reason}"))
-        elif r["fate"] == "in_flight":
-            ax.plot([r["t_send"]], [y], "|", ms=7, color="grey", label=label("in flight at end"))
     ax.set_yticks(range(len(links)), [f"{s} → {d}" for s, d in links])
     ax.set_ylim(-0.6, len(links) - 0.4)
     ax.set_xlabel("time [s]")

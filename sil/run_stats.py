@@ -21,7 +21,7 @@ from sil.metrics import ScratchArray, centre_samples, derived_series
 from sil.record import COLUMNS
 
 CHUNK_TICKS = 1000
-PLOT_TICKS = 20_000        # figures keep at most about this many ticks (decimated beyond)
+PLOT_TICKS = 10_000        # figures keep at most about this many ticks (decimated beyond)
 FINAL = ("formation", "pf", "xi", "vc")   # per-tick scalars of the final window
 
 

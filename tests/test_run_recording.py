@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
 from runtime.config import load_scenario
 from runtime.node_io import RowLog, read_rows
 from sil import run_stats

@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "(repeatable; list items by index: vehicles.0.lane_offset_m=5)")
     run.add_argument("--no-plots", action="store_true", help="skip plots/ (faster)")
     run.add_argument("--quiet", action="store_true", help="no progress display or summary")
+    # started by a sweep: end as on Ctrl-C when the parent dies (no run outlives its sweep)
+    run.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
     add_sweep_parser(sub)
     ov = sub.add_parser(
         "overlay", help="overlay finished runs on one figure (the paper's Figs. 3-4)",

@@ -84,6 +84,12 @@ def run_command(args) -> int:
     from sil.outputs import default_out_dir, prepare_out_dir, write_status
 
     signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
+    if getattr(args, "supervised", False):
+        from runtime.process import Stopped, die_with_parent
+        try:
+            die_with_parent()   # the kernel's SIGTERM when the sweep dies: as Ctrl-C
+        except Stopped:
+            return 130
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
     scn = loaded.scenario
     check_runnable(scn, args.mode)

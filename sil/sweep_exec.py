@@ -33,8 +33,10 @@ class Outcome(NamedTuple):
 
 
 def cpf_command(args: list[str]) -> list[str]:
-    """``cpf ARGS`` as a subprocess of this interpreter (the cwd's code is the one run)."""
-    return [sys.executable, "-m", "runtime.cli", *args]
+    """``cpf ARGS`` as a subprocess of this interpreter (the cwd's code is the one run);
+    a ``cpf run`` is ``--supervised``: it ends, as on Ctrl-C, if this process dies."""
+    extra = ["--supervised"] if args[:1] == ["run"] else []
+    return [sys.executable, "-m", "runtime.cli", *args, *extra]
 
 
 @contextmanager

@@ -307,3 +307,28 @@ def test_ctrl_c_stops_every_run_keeps_finished_ones_and_writes_the_summary(tmp_p
     assert len(rows) < 12                  # runs never started have no row
     assert all(r["status"] in ("completed", "interrupted") or r["status"].startswith("failed")
                for r in rows)
+
+
+def test_a_killed_sweep_leaves_no_run_behind(tmp_path):
+    """SIGKILL cannot be caught: each `cpf run` child dies with its sweep (PDEATHSIG
+    via the hidden --supervised flag) and writes its run directory as interrupted."""
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "runtime.cli", "sweep", str(SCENARIO), "--seeds", "1-4",
+         "--jobs", "2", "--duration", "5000", "--out", str(out), "--quiet"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60    # both runs under way: their status says so
+        while len(list(out.glob("runs/*/metrics.json"))) < 2 and time.monotonic() < deadline:
+            assert proc.poll() is None
+            time.sleep(0.1)
+        assert len(list(out.glob("runs/*/metrics.json"))) == 2, "runs did not start"
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    deadline = time.monotonic() + 30
+    while _processes_mentioning(str(out / "runs")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _processes_mentioning(str(out / "runs")) == []
+    statuses = [json.loads(m.read_text())["status"] for m in out.glob("runs/*/metrics.json")]
+    assert len(statuses) == 2 and all(s == "interrupted" for s in statuses), statuses

@@ -48,7 +48,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from autopilot.core.observer import ObserverState, SwayModel, sway_rate
 
@@ -102,6 +101,9 @@ class KalmanObserver:
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt = {dt!r}: must be a positive number of seconds")
         self.tuning, self.model, self.dt = tuning, model, dt
+        # imported here: filterpy pulls in scipy (~50 MB, ~0.3 s), which a vehicle running
+        # observer (6) never needs
+        from filterpy.kalman import KalmanFilter
         kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
         eye2, zero2 = np.eye(2), np.zeros((2, 2))
         kf.F = np.block([[eye2, dt * eye2], [zero2, eye2]])

@@ -217,8 +217,9 @@ def overlay(run_dirs, out, labels=None, title: str = "") -> str:
     if Path(out).suffix.lower() not in (".png", ".pdf", ".svg"):
         raise ConfigError(f"--out {out}: expected a .png, .pdf or .svg file name")
     runs = [load_run(d, None if labels is None else labels[k]) for k, d in enumerate(run_dirs)]
+    from sil.plots import snapshot_period
     try:
-        fig = overlay_figure(runs, title)
+        fig = overlay_figure(runs, title, snapshot_period(max((r.t for r in runs), key=len)))
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=DPI)
         fig.clear()

@@ -69,6 +69,22 @@ def _snapshot_indices(t, every_s) -> np.ndarray:
     return np.unique(np.clip(np.searchsorted(t, times), 0, t.size - 1))
 
 
+SNAPSHOT_PERIODS_S = (60.0, 120.0, 300.0, 600.0, 1200.0, 1800.0, 3600.0)
+MAX_SNAPSHOTS = 12
+
+
+def snapshot_period(t) -> float:
+    """The paper's 60 s between formation snapshots, or the first longer period of
+    SNAPSHOT_PERIODS_S (then whole hours) that keeps a long run at MAX_SNAPSHOTS or
+    fewer, so a figure stays readable and its size bounded."""
+    t = np.asarray(t, dtype=float)
+    span = float(t[-1] - t[0]) if t.size else 0.0
+    for period in SNAPSHOT_PERIODS_S:
+        if span / period <= MAX_SNAPSHOTS:
+            return period
+    return 3600.0 * np.ceil(span / MAX_SNAPSHOTS / 3600.0)
+
+
 MAX_MAP_RATIO = 2.5   # a map's long side is at most this many times its short side
 
 
@@ -283,7 +299,8 @@ def plot_run(out_dir, series):
     sub = (lambda name: f"{title} — {name}") if title else (lambda name: "")
     return [
         plot_trajectories(out / "trajectories.png", s["lanes"], s["tracks"], s["targets"],
-                          s["t"], title=sub("trajectories"), offsets=s.get("offsets")),
+                          s["t"], title=sub("trajectories"), offsets=s.get("offsets"),
+                          snapshot_every_s=snapshot_period(s["t"])),
         plot_errors(out / "errors.png", s["t"], s["formation_error"], s["pf_error"],
                     s["pf_distance_sum"], title=sub("errors"), delta_m=s.get("delta_m")),
         plot_communication(out / "communication.png", s["t"], s["broadcasts"],

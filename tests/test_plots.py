@@ -258,3 +258,11 @@ def test_lawnmower_map_keeps_its_own_extent():
     assert e0 <= pts[:, 1].min() and e1 >= pts[:, 1].max()
     assert n0 <= pts[:, 0].min() and n1 >= pts[:, 0].max()
     assert (e1 - e0) < 1.2 * np.ptp(pts[:, 1]) and (n1 - n0) < 1.2 * np.ptp(pts[:, 0])
+
+
+def test_long_runs_keep_a_bounded_number_of_snapshots():
+    from sil.plots import MAX_SNAPSHOTS, snapshot_period
+    assert snapshot_period(np.arange(0, 520, 0.1)) == 60.0          # the paper's figures
+    for span in (1000.0, 1e4, 1e5, 1e6):
+        period = snapshot_period(np.array([0.0, span]))
+        assert span / period <= MAX_SNAPSHOTS and period >= 60.0

@@ -1,9 +1,10 @@
 """Who receives a vehicle's gamma messages: the topology, seen by the estimator in use.
 
-With ``per_link`` estimators only neighbours hear a vehicle (the paper's Sec. 6
-topology is honoured). The ``fleet`` estimator (eq. 14 over the whole fleet) needs
-every copy of gamma_hat to see every reset, so its broadcasts reach every vehicle;
-the control law still uses neighbours only (DESIGN.md section 5).
+With the per-link estimators (``anchor``, ``per_link``, ``degree``, ``nominal``)
+only neighbours hear a vehicle (the paper's Sec. 6 topology is honoured). The
+``fleet`` estimator (eq. 14 over the whole fleet) needs every copy of gamma_hat to
+see every reset, so its broadcasts reach every vehicle; the control law still uses
+neighbours only (DESIGN.md section 5).
 """
 from __future__ import annotations
 

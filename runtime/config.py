@@ -104,7 +104,10 @@ class CoordinationCfg(Section):
     mode: Literal["continuous", "event", "periodic"] = "event"
     k_xi_per_s: Pos = 0.05
     epsilon2_m: Pos = 1.0
-    estimator: Literal["per_link", "fleet"] = "per_link"
+    # neighbour estimation blocks (autopilot/core/coordinator.py, docs/coordination-
+    # estimators.md): one per link (the first four; the delay protocols need one of
+    # them) or ``fleet``, eq. (14) over the whole fleet (every broadcast heard by all)
+    estimator: Literal["anchor", "per_link", "degree", "nominal", "fleet"] = "anchor"
     periodic_rate_hz: Pos = 10.0
     # Sec. 4.3: none = update on receipt; handshake = "received" reply, both ends
     # update at t_k + 2 tau; tau_max = both update at t_k + tau_max if the reply came.
@@ -197,10 +200,11 @@ class Scenario(Section):
                 raise ValueError(f"channel.links: [{link.src} -> {link.dst}] is not an edge "
                                  f"of topology.edges")
         c = self.coordination
-        if c.delay_protocol != "none" and (c.mode != "event" or c.estimator != "per_link"):
+        if c.delay_protocol != "none" and (c.mode != "event" or c.estimator == "fleet"):
             raise ValueError(f"coordination.delay_protocol = {c.delay_protocol!r} needs "
-                             "mode = 'event' and estimator = 'per_link' (Sec. 4.3: one "
-                             "estimator per link)")
+                             "mode = 'event' and a per-link estimator (anchor, per_link, "
+                             f"degree or nominal), not mode = {c.mode!r} with estimator = "
+                             f"{c.estimator!r} (Sec. 4.3: one estimation block per link)")
         if any(v.profile == "ardupilot" for v in self.vehicles) and \
                 self.mavlink.vehicle_type != "surface_boat":
             raise ValueError("vehicles with profile = 'ardupilot' are ArduPilot Rover boats: "

@@ -43,7 +43,9 @@ def test_delays_are_drawn_not_fixed(runs):
 @pytest.mark.parametrize("protocol", ["strategy2-delay-handshake", "strategy2-delay-taumax"])
 def test_protocols_keep_coordination_under_delay(runs, protocol):
     base = runs["strategy2-event"][0]["coordination_error_final"]
-    assert runs[protocol][0]["coordination_error_final"] <= 2 * base + 0.2
+    # tightened from 2 base + 0.2 (base was per_link's 0.81): the goal of issue 11 holds
+    # under delay too
+    assert runs[protocol][0]["coordination_error_final"] <= min(2 * base + 0.05, 0.3)
 
 
 def test_tau_max_keeps_both_ends_equal_and_naive_does_not(runs):
@@ -76,4 +78,4 @@ def test_formation_converges_with_30_percent_loss(runs):
     m, result = runs["strategy2-loss"]
     lost = sum(r.fate == "dropped:loss" for r in result.channel.ledger)
     assert 0.15 < lost / len(result.channel.ledger) < 0.45      # about 30 % (few messages)
-    assert m["formation_error_final_m"] < 2.0
+    assert m["formation_error_final_m"] < 1.0          # was 2.0 (per_link: 1.0)

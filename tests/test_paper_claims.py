@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import pytest
 
+from conftest import run_paper
+
 SEEDS = (1, 2, 3)
 
 
@@ -23,11 +25,24 @@ def test_path_following_and_current_converge(paper_runs, name, seed):
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_event_triggered_formation_close_to_continuous(paper_runs, seed):
+    """Issue 11's goals at eps^2 = 1 m (were 0.5 m and 2 eps^2 with the old per_link
+    blocks, whose dead zone left xi at 0.56-0.81): formation within 0.3 m of
+    continuous communication's, xi within 0.3, as the full eq. (14) gets."""
     ev = paper_runs["strategy2-event", seed]["formation_error_final_m"]
     co = paper_runs["strategy2-continuous", seed]["formation_error_final_m"]
-    assert ev - co < 0.5
-    # and coordination is actually bounded by the trigger (Sec. 4.2: xi ISS w.r.t. eps^2)
-    assert paper_runs["strategy2-event", seed]["coordination_error_final"] < 2 * 1.0
+    assert ev - co < 0.3
+    assert paper_runs["strategy2-event", seed]["coordination_error_final"] <= 0.3
+
+
+def test_coarse_trigger_still_coordinates(paper_runs):
+    """eps^2 = 4 m (seed 1): fewer messages, and still xi <= 0.6 and the formation
+    within 0.3 m of continuous communication's (per_link gave xi = 2.5)."""
+    m = run_paper("strategy2-event", 1, "coordination.epsilon2_m=4.0")[0]
+    fine = paper_runs["strategy2-event", 1]
+    assert m["coordination_error_final"] <= 0.6
+    assert m["formation_error_final_m"] - \
+        paper_runs["strategy2-continuous", 1]["formation_error_final_m"] < 0.3
+    assert 0 < m["broadcasts_total"] < fine["broadcasts_total"] / 2
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -83,6 +83,41 @@ def estimator_rates(gamma_hat: Sequence[float], rows: Sequence[Sequence[tuple[in
     return out
 
 
+LINK_BLOCKS = ("anchor", "per_link", "degree", "nominal")
+
+
+def link_block_rows(kind: str, a: int, b: int,
+                    neighbours_of: dict[int, Sequence[int]]) -> list[list[float]]:
+    """Matrix M of the estimation block of the link {a, b}, over (gamma_hat_a, gamma_hat_b):
+
+        gamma_hat_dot = v_bar_d(gamma_hat) - k_xi M gamma_hat       (eq. 14 on one link)
+
+    M uses only what both ends know: the topology, not the other links' estimates.
+    Row of vehicle m, whose other end is n (d_m: m's number of neighbours):
+    - ``per_link``: [1, -1], the link's own Laplacian (Sec. 4.3 read literally): m
+      converges onto n, although its real law (15) pulls it toward all its neighbours;
+    - ``degree``: [1, -1] / d_m, the weight the real law gives this link, the terms of
+      m's unseen neighbours taken as zero;
+    - ``nominal``: [0, 0], pure prediction gamma_hat_dot = v_bar_d from the last reset;
+    - ``anchor``: ``nominal``, except where row m of eq. (15) is known exactly and
+      consistent: m a leaf (n its only neighbour) of a star centred on n (every
+      neighbour of n a leaf). Then [1, -1]: every leaf converges onto the centre's
+      anchored estimate, the one value all the centre's links share, and so does the
+      centre's real gamma; the own-estimate errors decay and the coordination error
+      with them (no dead zone; docs/coordination-estimators.md).
+    """
+    if kind not in LINK_BLOCKS:
+        raise ValueError(f"link block {kind!r}: expected one of {', '.join(LINK_BLOCKS)}")
+    rows = []
+    for m, n in ((a, b), (b, a)):
+        d = len(neighbours_of[m])
+        star_leaf = d == 1 and all(len(neighbours_of[x]) == 1 for x in neighbours_of[n])
+        w = {"per_link": 1.0, "degree": 1.0 / d, "nominal": 0.0,
+             "anchor": 1.0 if star_leaf else 0.0}[kind]
+        rows.append([w, -w] if m == a else [-w, w])
+    return rows
+
+
 def should_broadcast(gamma_i: float, gamma_hat_i: float, epsilon2: float) -> bool:
     """Sec. 4.2 trigger: broadcast when |gamma_i - gamma_hat_i| >= epsilon^2."""
     return abs(gamma_i - gamma_hat_i) >= epsilon2

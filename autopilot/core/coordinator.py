@@ -3,17 +3,30 @@
 Modes (``CoordinationParams.mode``):
 - ``continuous``: eq. (13) with the neighbours' gammas received every tick.
 - ``event``: eq. (15) on the estimates of eq. (14); broadcast when
-  |gamma_i - gamma_hat_i| >= epsilon^2 (Sec. 4.2).
+  |gamma_i - gamma_hat_i| >= epsilon^2 in any of the vehicle's blocks (Sec. 4.2).
 - ``periodic``: eq. (15) on the same estimates, reset by broadcasts every
   ``period_ticks`` (the baseline the paper's logic-based scheme is compared with).
 
-Neighbour estimators (``estimator``, DESIGN.md section 5):
-- ``per_link`` (default): one block per neighbour j spanning the link {i, j}
-  (Sec. 4.3: "as many independent estimation blocks as the number of its
-  neighbors"), each running eq. (14) with the link's Laplacian [[1,-1],[-1,1]].
-  The two ends of a link see the same resets, so they stay equal without any
-  vehicle hearing a non-neighbour. Vehicle i broadcasts to all its neighbours when
-  any of its blocks triggers.
+Neighbour estimators (``estimator``; the maths, the measurements and the choice are
+in docs/coordination-estimators.md):
+- per-link blocks (Sec. 4.3: "as many independent estimation blocks as the number of
+  its neighbors"): one block per neighbour j over (gamma_hat_i, gamma_hat_j), run by
+  both ends with the same matrix (``coordination.link_block_rows``), which uses
+  only what both ends know (the topology, both ends' resets, v_bar_d), so the two
+  copies stay equal without any vehicle hearing a non-neighbour:
+  - ``anchor`` (default): pure prediction gamma_hat_dot = v_bar_d from each
+    vehicle's last broadcast (its anchor, the same in all its blocks), except the
+    leaves of a star, whose row is their exact law (15). On a star (the paper's
+    graph) the estimates are then exact and xi converges as with the full eq. (14);
+    elsewhere it is ``nominal``.
+  - ``nominal``: pure prediction for every vehicle.
+  - ``per_link``: eq. (14) with the link's own Laplacian [[1,-1],[-1,1]] (the old
+    default); each link settles on its own agreement, which leaves a dead zone of
+    up to epsilon^2 in xi.
+  - ``degree``: the link's Laplacian rows divided by the degrees (the real law's
+    weights); the same dead zone.
+  A vehicle sends on every link free to take a message when any of its blocks
+  triggers (with the delay protocols, a link awaiting a reply is not free).
 - ``fleet``: one block over the whole fleet with the full L, as eq. (14) writes it;
   every copy must see every reset, so broadcasts must reach every vehicle (the
   control law still uses only neighbours' estimates).
@@ -25,12 +38,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from autopilot.core.coordination import (correction_speed, estimator_rates, should_broadcast,
-                                         sparse_rows)
+from autopilot.core.coordination import (LINK_BLOCKS, correction_speed, estimator_rates,
+                                         link_block_rows, should_broadcast, sparse_rows)
 from autopilot.core.link_protocol import LinkProtocol
 
 MODES = ("continuous", "event", "periodic")
-ESTIMATORS = ("per_link", "fleet")
+ESTIMATORS = LINK_BLOCKS + ("fleet",)   # the first is the default
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,7 +51,7 @@ class CoordinationParams:
     mode: str
     k_xi: float          # [1/s]
     epsilon2: float      # trigger threshold epsilon^2 [m]
-    estimator: str = "per_link"
+    estimator: str = ESTIMATORS[0]
     period_ticks: int = 1  # periodic mode: broadcast every this many control ticks
     protocol: str = "none"           # Sec. 4.3: none | handshake | tau_max
     tau_max_s: float = 5.0
@@ -49,7 +62,7 @@ class CoordinationParams:
     def __post_init__(self):
         if self.mode not in MODES or self.estimator not in ESTIMATORS:
             raise ValueError(f"mode {self.mode!r} / estimator {self.estimator!r}")
-        if self.protocol != "none" and (self.mode != "event" or self.estimator != "per_link"):
+        if self.protocol != "none" and (self.mode != "event" or self.estimator not in LINK_BLOCKS):
             raise ValueError("delay protocols need event mode and per-link estimators")
 
 
@@ -101,8 +114,9 @@ class Coordinator:
             fleet = EstimatorBlock(ids, _block_laplacian(ids, neighbours_of), gamma0)
             self.blocks = {j: fleet for j in self.neighbours}
         else:
-            link = [[1.0, -1.0], [-1.0, 1.0]]
-            self.blocks = {j: EstimatorBlock((own, j), link, gamma0) for j in self.neighbours}
+            self.blocks = {j: EstimatorBlock((own, j), link_block_rows(params.estimator, own, j,
+                                                                        neighbours_of), gamma0)
+                           for j in self.neighbours}
         self._unique_blocks = list({id(b): b for b in self.blocks.values()}.values())
         self.protocols = {} if params.protocol == "none" else {
             j: LinkProtocol(params.protocol, own, j, self.blocks[j], speed_profile,
@@ -191,7 +205,11 @@ class Coordinator:
         """Destinations to send gamma to now: [0] (every neighbour) or neighbour ids."""
         if not self.protocols:
             return [0] if self.broadcast_due(gamma_own, tick) else []
-        return [j for j, p in self.protocols.items() if p.send_due(gamma_own, self.params.epsilon2)]
+        due = [j for j, p in self.protocols.items() if p.send_due(gamma_own, self.params.epsilon2)]
+        # as with protocol none, a trigger on one link sends on every link free to take
+        # it: the vehicle's own estimate then restarts from the same gamma in all its
+        # blocks (the common anchor the ``anchor`` estimator relies on)
+        return [j for j, p in self.protocols.items() if j in due or p.idle()] if due else []
 
     def commit_sends(self, sends: list[tuple[int, int]], gamma_own: float, t_send: float) -> None:
         """Record the messages sent: [(dst, seq)]."""

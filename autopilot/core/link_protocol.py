@@ -117,14 +117,16 @@ class LinkProtocol:
         else:
             p.acked = True
 
+    def idle(self) -> bool:
+        """Nothing in flight: no message awaiting its reply, no update of this end's own
+        estimate waiting."""
+        return self.pending is None and not any(m == self.own for _, m, _, _ in self.scheduled)
+
     def send_due(self, gamma_own: float, epsilon2: float) -> bool:
-        """Send on this link: a forced resend, or the trigger with nothing in flight
-        (no message awaiting its reply, no update of this end's own estimate waiting)."""
+        """Send on this link: a forced resend, or the trigger on an idle link."""
         if self.resend:
             return True
-        if self.pending is not None or any(m == self.own for _, m, _, _ in self.scheduled):
-            return False
-        return abs(gamma_own - self.block.estimate(self.own)) >= epsilon2
+        return self.idle() and abs(gamma_own - self.block.estimate(self.own)) >= epsilon2
 
     def commit_send(self, seq: int, gamma_own: float, t_send: float) -> None:
         self.pending = Pending(seq, gamma_own, t_send)

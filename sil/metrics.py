@@ -110,7 +110,7 @@ def order_statistic(values: np.ndarray, k: int, bins: int = 4096) -> float:
 
 class ScratchArray:
     """Rows of ``width`` float64 appended as a run goes: in memory, or in a scratch file
-    (``path``) so memory does not grow with run length; ``view()`` reads them back."""
+    (``path``) so memory does not grow with run length; ``rows()`` reads them back."""
 
     def __init__(self, path: Path | None, width: int):
         self.path, self.width, self.n = path, width, 0
@@ -127,19 +127,53 @@ class ScratchArray:
         elif len(block):
             self._file.write(block.tobytes())
 
-    def view(self) -> np.ndarray:
-        """(n, width), disk-backed (np.memmap) for a scratch file."""
-        if self.path is None:
-            return np.concatenate(self._mem) if self._mem else np.empty((0, self.width))
-        self._file.flush()
-        if self.n == 0:
+    def rows(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Rows [start, stop) as an (m, width) array; a scratch file is read, not mapped,
+        so only these rows are ever in memory."""
+        stop = self.n if stop is None else min(stop, self.n)
+        if stop <= start:
             return np.empty((0, self.width))
-        return np.memmap(self.path, dtype="<f8", mode="r").reshape(-1, self.width)
+        if self.path is None:
+            return np.concatenate(self._mem)[start:stop]
+        self._file.flush()
+        with self.path.open("rb") as f:
+            f.seek(start * self.width * 8)
+            return np.fromfile(f, dtype="<f8", count=(stop - start) * self.width).reshape(-1, self.width)
+
+    def column(self) -> "ScratchColumn":
+        """Column 0 as a sliceable sequence (``order_statistic`` reads it in slices)."""
+        return ScratchColumn(self)
 
     def close(self) -> None:
         if self.path is not None:
             self._file.close()
             self.path.unlink(missing_ok=True)
+
+
+class ScratchColumn:
+    """Column 0 of a ScratchArray: ``len``, slices, ``min`` and ``max``, read in blocks."""
+
+    BLOCK = 1 << 20
+
+    def __init__(self, array: ScratchArray):
+        self.array = array
+
+    def __len__(self) -> int:
+        return self.array.n
+
+    def __getitem__(self, s: slice) -> np.ndarray:
+        start, stop, _ = s.indices(self.array.n)
+        return self.array.rows(start, stop)[:, 0]
+
+    def _blocks(self):
+        for a in range(0, len(self), self.BLOCK):
+            yield self[a:a + self.BLOCK]
+
+    def min(self) -> float:
+        return min(float(b.min()) for b in self._blocks())
+
+    def max(self) -> float:
+        return max(float(b.max()) for b in self._blocks())
 
 
 class DesyncStats:
@@ -156,7 +190,7 @@ class DesyncStats:
         n = self.values.n
         if n == 0:
             return {"estimator_desync_max": 0.0, "estimator_desync_p99": 0.0}
-        arr = self.values.view()[:, 0]
+        arr = self.values.column()
         return {"estimator_desync_max": float(arr.max()),
                 "estimator_desync_p99": order_statistic(arr, min(n - 1, int(0.99 * n)))}
 

@@ -96,7 +96,7 @@ class RunStats:
         T, n = self.ticks, len(self.ids)
         if T == 0:
             raise ValueError("no ticks recorded")
-        last = np.asarray(self.final.view()[T - max(1, T // 10):]).mean(axis=0)
+        last = self.final.rows(T - max(1, T // 10)).mean(axis=0)
 
         def rate(name):
             ticks, sent = self.turn[name]

@@ -211,3 +211,20 @@ def test_an_interrupt_during_a_flush_waits_for_its_end():
             done.append("written and counted")
     assert done == ["written and counted"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+
+def test_order_statistic_reads_a_scratch_file_in_blocks(tmp_path, monkeypatch):
+    from sil.metrics import ScratchArray, ScratchColumn
+    monkeypatch.setattr(ScratchColumn, "BLOCK", 1000)
+    rng = np.random.default_rng(5)
+    values = np.where(rng.random(50_000) < 0.9, 0.0, rng.exponential(size=50_000))
+    scratch = ScratchArray(tmp_path / "v.f64", 1)
+    for block in np.array_split(values, 7):
+        scratch.append(block)
+    col = scratch.column()
+    assert len(col) == 50_000 and col.max() == values.max() and col.min() == 0.0
+    for k in (0, 44_999, 49_500, 49_999):
+        assert order_statistic(col, k) == np.sort(values)[k]
+    assert np.array_equal(scratch.rows(49_990)[:, 0], values[49_990:])
+    scratch.close()
+    assert not (tmp_path / "v.f64").exists()

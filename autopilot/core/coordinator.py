@@ -7,8 +7,8 @@ Modes (``CoordinationParams.mode``):
 - ``periodic``: eq. (15) on the same estimates, reset by broadcasts every
   ``period_ticks`` (the baseline the paper's logic-based scheme is compared with).
 
-Neighbour estimators (``estimator``, docs/design.md section 6; the maths, the measurements and the choice are
-in docs/coordination-estimators.md):
+Neighbour estimators (``estimator``, docs/design.md section 6; the maths, the
+measurements and the choice are in docs/coordination-estimators.md):
 - per-link blocks (Sec. 4.3: "as many independent estimation blocks as the number of
   its neighbors"): one block per neighbour j over (gamma_hat_i, gamma_hat_j), run by
   both ends with the same matrix (``coordination.link_block_rows``), which uses

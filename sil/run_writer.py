@@ -9,6 +9,7 @@ one chunk is ever held. The CSV bytes are those ``Recorder.write_csv`` writes.
 from __future__ import annotations
 
 import csv
+import ctypes
 import signal
 import threading
 from contextlib import contextmanager
@@ -17,6 +18,24 @@ from pathlib import Path
 from sil.metrics import DesyncStats
 from sil.record import COLUMNS, ESTIMATE_COLUMNS
 from sil.run_stats import CHUNK_TICKS, RunStats, chunks_of_rows
+
+
+def _malloc_trim():
+    try:
+        return ctypes.CDLL(None).malloc_trim   # glibc
+    except (OSError, AttributeError):
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
+def release_free_memory() -> None:
+    """Hand the C heap's free pages back to the system after a chunk: the chunk's
+    arrays come and go, and glibc keeps what they freed, so the resident set would
+    creep up with run length although nothing live grows (tracemalloc shows none)."""
+    if _TRIM is not None:
+        _TRIM(0)
 
 
 @contextmanager
@@ -99,6 +118,7 @@ class RunWriter:
             self.stats.add_chunk(chunk)
         self.desync.add(est)
         self.ticks_written += len(rows) // self.n
+        release_free_memory()
 
     def finish(self) -> dict:
         """Write the last whole ticks (a tick not every vehicle finished is dropped, as

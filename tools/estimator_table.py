@@ -50,18 +50,24 @@ def run_one(spec: tuple) -> dict:
     key, path, seed, overrides = spec
     from runtime.config import load_scenario
     from sil.inprocess import simulate
-    from sil.metrics import estimator_desync
     from sil.outputs import analyse
 
     loaded = load_scenario(path, [f"run.seed={seed}", *overrides])
     result = simulate(loaded)
-    _, _, m = analyse(loaded, result.recorder.columns(), mode="inprocess",
-                      wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
-                      saturated_steps=result.saturated_steps, plant_steps=result.plant_steps)
-    m.update(estimator_desync(result.recorder.estimates))
+    _, m = analyse(loaded, result.recorder, mode="inprocess",
+                   wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
+                   saturated_steps=result.saturated_steps, plant_steps=result.plant_steps)
     keep = ("broadcasts_total", "coordination_error_final", "formation_error_final_m",
             "estimator_desync_max", "wall_time_s")
     return {"key": list(key), "seed": seed, **{k: m[k] for k in keep}}
+
+
+def run_all(todo: list[tuple], jobs: int) -> list[dict]:
+    """run_one over ``todo`` in ``jobs`` processes (in order; one job: in this process)."""
+    if jobs == 1:
+        return [run_one(s) for s in todo]
+    with ProcessPoolExecutor(jobs) as pool:
+        return list(pool.map(run_one, todo))
 
 
 def specs(sections, estimators, seeds, fleet_seeds, tmp: Path) -> list[tuple]:
@@ -220,11 +226,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="estimator-table-") as tmp:
         todo = specs(sections, estimators, seeds, fleet_seeds, Path(tmp))
-        if args.jobs == 1:
-            runs = [run_one(s) for s in todo]
-        else:
-            with ProcessPoolExecutor(args.jobs) as pool:
-                runs = list(pool.map(run_one, todo))
+        runs = run_all(todo, args.jobs)
     print(tables(runs, estimators))
     print(f"{len(runs)} in-process runs, {time.perf_counter() - t0:.0f} s wall, {args.jobs} "
           f"jobs: python tools/estimator_table.py --sections {','.join(sections)} "

@@ -41,6 +41,7 @@ EPS2 = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 4.0, 8.0)   # [m], log-spaced
 FIELDS = ("scheme", "estimator", "eps2_m", "periodic_rate_hz", "budget", "seeds",
           "broadcasts_total", "coordination_error_final", "formation_error_final_m")
 METRICS = FIELDS[-3:]
+LABEL_OFFSETS = ((3, 5), (5, -10), (-13, 4), (5, -10), (-12, -11))   # [points]
 
 
 def period_ticks(budget: float, n_vehicles: int, n_ticks: int) -> int:
@@ -118,10 +119,10 @@ def plot(rows, out: Path, title: str) -> None:
         x = [r["broadcasts_total"] for r in pts]
         y = [r["coordination_error_final"] for r in pts]
         ax.plot(x, y, "o-", color=cmap(i), ms=5, lw=1.4, label=f"event-triggered, {e}")
-        dy = 7 if i % 2 == 0 else -11          # alternate sides so labels overlap less
-        for j, (xi, yi, r) in enumerate(zip(x, y, pts)):
-            ax.annotate(f"{r['eps2_m']:g}" if j else f"$\\epsilon^2$={r['eps2_m']:g}", (xi, yi), textcoords="offset points",
-                        xytext=(4, dy), fontsize=7, color=cmap(i))
+        off = LABEL_OFFSETS[i % len(LABEL_OFFSETS)]   # each line's labels on its own side
+        for xi, yi, r in zip(x, y, pts):
+            ax.annotate(f"{r['eps2_m']:g}", (xi, yi), textcoords="offset points",
+                        xytext=off, fontsize=7, color=cmap(i))
     per = sorted((r for r in rows if r["scheme"] == "periodic" and r["eps2_m"] != ""),
                  key=lambda r: r["broadcasts_total"])
     if per:
@@ -129,7 +130,7 @@ def plot(rows, out: Path, title: str) -> None:
                 [r["coordination_error_final"] for r in per], "s--", color="0.25", ms=5,
                 label=f"time-triggered (periodic), {per[0]['estimator']}, "
                       "at the event-triggered budgets")
-    refs = {"periodic": dict(marker="D", ms=13, mfc="none", mec="tab:red", mew=1.8),
+    refs = {"periodic": dict(marker="D", ms=13, mfc="none", mec="tab:cyan", mew=1.8),
             "continuous": dict(marker="*", ms=9, color="black")}
     for r in rows:
         if r["scheme"] in refs and r["eps2_m"] == "":
@@ -137,6 +138,8 @@ def plot(rows, out: Path, title: str) -> None:
             ax.plot([r["broadcasts_total"]], [r["coordination_error_final"]], ls="none",
                     label=f"{name}: {r['broadcasts_total']:.0f} msgs, "
                           f"{r['coordination_error_final']:.3f} m", **refs[r["scheme"]])
+            if r["scheme"] == "continuous":
+                ax.axhline(r["coordination_error_final"], color="black", lw=0.8, ls=":")
     ax.set_xscale("log")
     ax.set_yscale("log")
     plain = FuncFormatter(lambda v, _: f"{v:g}")
@@ -148,7 +151,8 @@ def plot(rows, out: Path, title: str) -> None:
     ax.set_ylabel("coordination error at the end of the run, coordination_error_final [m]")
     ax.set_title(title, fontsize=11)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper right",
+              title="numbers by the points: $\\epsilon^2$ [m]", title_fontsize=8)
     _save(fig, out)
 
 

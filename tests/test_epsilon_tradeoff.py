@@ -3,6 +3,8 @@ import csv
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from tools.epsilon_tradeoff import main, period_ticks  # noqa: E402
 
@@ -41,3 +43,13 @@ def test_period_is_a_whole_number_of_ticks_nearest_the_budget():
     assert period_ticks(10 ** 6, 3, 600) == 1     # more than every tick: every tick
     k = period_ticks(100, 3, 600)
     assert abs(3 * (599 // k) - 100) <= 3 // 2 + 1
+
+
+def test_a_bad_scenario_is_refused_before_any_run(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[coordination]\nepsilon2_m = -1\n')
+    for scenario in (bad, tmp_path / "missing.toml"):
+        with pytest.raises(SystemExit) as exc:
+            main(["--scenario", str(scenario), "--out", str(tmp_path / "x.png")])
+        assert exc.value.code == 2
+    assert "epsilon2_m" in capsys.readouterr().err and not (tmp_path / "x.png").exists()

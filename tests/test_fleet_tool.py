@@ -33,3 +33,13 @@ def test_topologies_are_connected_and_sized():
 def test_hostile_fleet_size_is_refused(tmp_path, capsys):
     assert main(["--vehicles", "300", "--out", str(tmp_path / "x.toml")]) == 2
     assert "2..250" in capsys.readouterr().err and not (tmp_path / "x.toml").exists()
+
+
+def test_turn_radius_option_and_hostile_radius(tmp_path, capsys):
+    out = tmp_path / "gentle.toml"
+    assert main(["--vehicles", "5", "--turn-radius", "60", "--out", str(out)]) == 0
+    scn = load_scenario(out).scenario
+    assert scn.path.turn_radius_m == 60.0 and max(abs(v.lane_offset_m) for v in scn.vehicles) == 20.0
+    for bad in ("-5", "0", "nan"):
+        assert main(["--vehicles", "5", "--turn-radius", bad, "--out", str(tmp_path / "x.toml")]) == 2
+    assert "--turn-radius" in capsys.readouterr().err and not (tmp_path / "x.toml").exists()

@@ -52,26 +52,26 @@ def period_ticks(budget: float, n_vehicles: int, n_ticks: int) -> int:
                key=lambda k: (abs(n_vehicles * ((n_ticks - 1) // k) - budget), k))
 
 
-def event_specs(estimators, eps2, seeds, base) -> list[tuple]:
+def event_specs(estimators, eps2, seeds, base, scenario=SCENARIO) -> list[tuple]:
     """Every event-triggered run, plus the 10 Hz periodic and continuous references."""
-    out = [(("continuous", "-", ""), SCENARIO, s,
+    out = [(("continuous", "-", ""), scenario, s,
             [*base, "coordination.mode=continuous"]) for s in seeds]
-    out += [(("periodic", estimators[0], "10 Hz"), SCENARIO, s,
+    out += [(("periodic", estimators[0], "10 Hz"), scenario, s,
              [*base, "coordination.mode=periodic", "coordination.periodic_rate_hz=10",
               f"coordination.estimator={estimators[0]}"]) for s in seeds]
     for e in estimators:
         for eps in eps2:
-            out += [(("event", e, eps), SCENARIO, s,
+            out += [(("event", e, eps), scenario, s,
                      [*base, f"coordination.estimator={e}", f"coordination.epsilon2_m={eps}"])
                     for s in seeds]
     return out
 
 
-def periodic_specs(rates: dict, estimator, seeds, base) -> list[tuple]:
+def periodic_specs(rates: dict, estimator, seeds, base, scenario=SCENARIO) -> list[tuple]:
     """One periodic run per epsilon^2 at its rate {eps2: periodic_rate_hz}."""
     out = []
     for eps, rate in rates.items():
-        out += [(("periodic", estimator, eps), SCENARIO, s,
+        out += [(("periodic", estimator, eps), scenario, s,
                  [*base, "coordination.mode=periodic", f"coordination.periodic_rate_hz={rate!r}",
                   f"coordination.estimator={estimator}"]) for s in seeds]
     return out
@@ -165,6 +165,9 @@ def main(argv=None) -> int:
     ap.add_argument("--estimators", default=",".join(ESTIMATORS),
                     help="comma-separated subset of %(default)s; the first sets the "
                          "periodic baseline's budgets and estimators")
+    ap.add_argument("--scenario", type=Path, default=SCENARIO,
+                    help="an event-triggered scenario (default: the paper's, %(default)s); e.g. a "
+                         "chain from tools/fleet.py, where no per-link block is exact")
     ap.add_argument("--seeds", default="1", help="comma-separated seeds, points are means")
     ap.add_argument("--duration", type=float, help="run.duration_s of every run [s]")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
@@ -183,21 +186,27 @@ def main(argv=None) -> int:
                  "--jobs must be >= 1, --eps2 and --duration > 0")
     from runtime.config import load_scenario
     base = [f"run.duration_s={args.duration!r}"] if args.duration else []
-    scn = load_scenario(SCENARIO, base).scenario
+    from runtime.errors import ConfigError
+    try:
+        scn = load_scenario(args.scenario, base).scenario
+    except ConfigError as exc:
+        ap.error(str(exc))
     n, hz = len(scn.vehicles), scn.run.control_rate_hz
     n_ticks = round(scn.run.duration_s * hz)
     t0 = time.perf_counter()
-    runs = run_all(event_specs(estimators, eps2, seeds, base), args.jobs)
+    runs = run_all(event_specs(estimators, eps2, seeds, base, args.scenario), args.jobs)
     budgets = {eps: sum(r["broadcasts_total"] for r in runs
                         if r["key"] == ["event", estimators[0], eps]) / len(seeds)
                for eps in eps2}
     rates = {eps: hz / period_ticks(b, n, n_ticks) for eps, b in budgets.items()}
-    runs += run_all(periodic_specs(rates, estimators[0], seeds, base), args.jobs)
+    runs += run_all(periodic_specs(rates, estimators[0], seeds, base, args.scenario), args.jobs)
     rows = mean_rows(runs, budgets, rates)
     dur = f"{scn.run.duration_s:g} s"
-    plot(rows, args.out, f"Sec. 4.2 trade-off: smaller epsilon^2, more messages, tighter "
-                         f"coordination\n(paper scenario, Strategy II, {n} vehicles, {dur}, "
-                         f"seed{'s' if len(seeds) > 1 else ''} {args.seeds})")
+    seeds_text = f"seed{'s' if len(seeds) > 1 else ''} {args.seeds}"
+    title = (f"Sec. 4.2 trade-off: smaller epsilon^2, more messages, tighter coordination\n"
+             f"({scn.run.name}, Strategy {scn.outer_loop.strategy}, {n} vehicles, "
+             f"{len(scn.topology.edges)} links, {dur}, {seeds_text})")
+    plot(rows, args.out, title)
     if args.csv:
         write_csv(rows, args.csv)
     print(f"{'scheme':<10} {'estimator':<9} {'eps2':>5} {'rate_hz':>8} {'budget':>7} "

@@ -60,10 +60,14 @@ def main(argv=None) -> int:
     ap.add_argument("--vehicles", type=int, required=True, help="fleet size n")
     ap.add_argument("--topology", choices=TOPOLOGIES, default="chain")
     ap.add_argument("--base", type=Path, default=PAPER, help="scenario to inherit from")
+    ap.add_argument("--turn-radius", type=float, default=30.0, metavar="R",
+                    help="path.turn_radius_m [m] (default 30, the paper's); lanes stay within 0.8 R")
     ap.add_argument("--out", type=Path, required=True, help="TOML file to write")
     args = ap.parse_args(argv)
     try:
-        data = fleet_scenario(args.vehicles, args.topology, args.base)
+        if not args.turn_radius > 0:
+            raise ValueError(f"--turn-radius {args.turn_radius}: must be > 0")
+        data = fleet_scenario(args.vehicles, args.topology, args.base, args.turn_radius)
     except ValueError as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)
         return 2

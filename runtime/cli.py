@@ -1,5 +1,6 @@
 """The ``cpf`` command line: ``cpf run SCENARIO``, ``cpf sweep``, ``cpf overlay RUN_DIR...``,
-and the field nodes on their own (``cpf plant``, ``cpf autopilot``, ``cpf router``).
+``cpf collect RUN_DIR``, and the field nodes on their own (``cpf plant``, ``cpf autopilot``,
+``cpf router``).
 
 Exit status: 0 success, 2 bad input (config, arguments, output directory),
 1 a failure while running, 130 interrupted.
@@ -89,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     # started by a sweep: end as on Ctrl-C when the parent dies (no run outlives its sweep)
     run.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
     add_sweep_parser(sub)
+    col = sub.add_parser(
+        "collect", help="finish the run directory of a lockstep/real-time run whose cpf run was killed",
+        description="A lockstep or real-time run whose 'cpf run' was killed (SIGKILL) leaves its "
+                    "processes' rows in RUN_DIR/raw/ (they stop with it and write what they "
+                    "recorded) and metrics.json saying 'running'. This merges them as 'cpf run' "
+                    "would have: timeseries.csv, estimates.csv and metrics.json with status "
+                    "'failed: cpf run was killed ...'. Anything else (a finished run, one still "
+                    "running, an in-process run) is refused with exit 2.")
+    col.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the run directory (--out)")
     ov = sub.add_parser(
         "overlay", help="overlay finished runs on one figure (the paper's Figs. 3-4)",
         description="Draw two or more completed run directories on one figure, as the paper's\n"
@@ -186,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sweep":
             from runtime.sweep_command import sweep_command
             return sweep_command(args)
+        if args.command == "collect":
+            from runtime.collect_command import collect_command
+            return collect_command(args)
         if args.command == "overlay":
             from sil.overlay import overlay
             labels = None if args.labels is None else [x.strip() for x in args.labels.split(",")]

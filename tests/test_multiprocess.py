@@ -433,3 +433,24 @@ def test_progress_on_a_terminal_and_silence_otherwise(tmp_path):
                             str(tmp_path / "pipe"), "--duration", "20", "--no-plots"],
                            cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert quiet.returncode == 0 and "tick/s" not in quiet.stderr and quiet.stderr == ""
+
+
+def test_a_killed_harness_leaves_rows_cpf_collect_merges(tmp_path, capsys):
+    """SIGKILL of `cpf run` (lockstep): the children stop with it and write their rows;
+    `cpf collect` merges them into the run directory (status failed: ... killed), and a
+    second collect, or one of a finished run, is refused with exit 2."""
+    proc, out, pids = _start_harness(tmp_path)
+    time.sleep(2.0)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert _wait_gone(pids.values(), timeout=20) == []
+    assert json.loads((out / "metrics.json").read_text())["status"] == "running"
+    assert main(["collect", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"].startswith("failed: cpf run was killed") and m["sim_time_s"] > 0
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 * round(m["sim_time_s"] * 10) > 1
+    assert not (out / "raw").exists() and (out / "router.jsonl").exists()
+    capsys.readouterr()
+    assert main(["collect", str(out)]) == 2 and "nothing to collect" in capsys.readouterr().err
+    assert main(["collect", str(tmp_path)]) == 2      # not a run directory

@@ -228,3 +228,18 @@ def test_order_statistic_reads_a_scratch_file_in_blocks(tmp_path, monkeypatch):
     assert np.array_equal(scratch.rows(49_990)[:, 0], values[49_990:])
     scratch.close()
     assert not (tmp_path / "v.f64").exists()
+
+
+@pytest.mark.parametrize("metrics,named", [
+    ("{garbage", "unreadable"),
+    ('{"status": "completed"}', "the run ended"),
+    ('{"status": "running", "mode": "inprocess"}', "in-process"),
+    ('{"status": "running", "mode": "lockstep"}', "no raw/"),
+])
+def test_cpf_collect_refuses_what_it_cannot_merge(tmp_path, capsys, metrics, named):
+    from runtime.cli import main
+    (tmp_path / ".cpf-run").write_text("made by cpf run\n")
+    (tmp_path / "metrics.json").write_text(metrics)
+    assert main(["collect", str(tmp_path)]) == 2
+    assert named in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".cpf-run", "metrics.json"]

@@ -99,16 +99,20 @@ def run_command(args) -> int:
     if show and args.mode != "inprocess":
         print(f"cpf: running {scn.run.name} in {args.mode} mode "
               f"({1 + 2 * len(scn.vehicles)} processes)...", file=sys.stderr)
-    with (out / "scenario.resolved.toml").open("wb") as f:
-        tomli_w.dump(loaded.resolved_dict(), f)
-    write_status(out, {"status": "running", "pid": os.getpid(), "mode": args.mode,
-                       "seed": scn.run.seed})   # stays so only if this process is killed
-    error, rec = None, writer(out, loaded)
-    # in-process the ledger streams from here (multi-process: the router writes it)
-    ledger = LedgerFile(out / "router.jsonl") if args.mode == "inprocess" else None
+    from sil.run_writer import uninterrupted
+    error, held = None, {}
     try:
+        with uninterrupted():   # a Ctrl-C in the set-up lands after it, in this try
+            with (out / "scenario.resolved.toml").open("wb") as f:
+                tomli_w.dump(loaded.resolved_dict(), f)
+            write_status(out, {"status": "running", "pid": os.getpid(), "mode": args.mode,
+                               "seed": scn.run.seed})   # stays so only if this process is killed
+            rec = writer(out, loaded)
+            # in-process the ledger streams from here (multi-process: the router writes it)
+            ledger = LedgerFile(out / "router.jsonl") if args.mode == "inprocess" else None
         result = simulate(loaded, args.mode, out, show, rec, ledger and ledger.write)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:   # the clean-up is bounded: no second signal breaks it
+        held = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
         result = salvage(loaded, args.mode, out, "interrupted", rec)
     except RuntimeError as exc:      # a child failed, or the run did not start or end
         error = exc
@@ -118,6 +122,8 @@ def run_command(args) -> int:
             ledger.write(result.channel.take_settled(math.inf))
         ledger.close()
     metrics = write_outputs(out, loaded, result, args)
+    for signum, handler in held.items():
+        signal.signal(signum, handler)
     if result.status == "interrupted":
         print(f"cpf: interrupted at sim time {metrics['sim_time_s']:g} s; every process it "
               f"started has been stopped; what was recorded is in {out}", file=sys.stderr)
@@ -133,6 +139,9 @@ def run_command(args) -> int:
 
 
 def _interrupt(signum, frame):
+    """SIGTERM as Ctrl-C, once: a second one (a supervised run gets one more each time a
+    thread of its dead parent goes, PR_SET_PDEATHSIG) must not break the clean-up."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 

@@ -78,10 +78,6 @@ def estimator_desync(estimates) -> dict:
     return stats.result()
 
 
-def estimator_desync_max(estimates) -> float:
-    return estimator_desync(estimates)["estimator_desync_max"]
-
-
 def order_statistic(values: np.ndarray, k: int, bins: int = 4096) -> float:
     """The k-th smallest (0-based) of ``values`` (a possibly disk-backed array), reading
     it in slices (histogram refinement), so memory stays bounded for any length."""

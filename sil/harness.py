@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from sil import spawn
+
 READY_TIMEOUT_S = 60.0
 POLL_S = 0.02
 LOST_GRACE_S = 10.0  # after the router ends, how long the other processes may take to end
@@ -36,7 +38,7 @@ class Child:
     name: str
     argv: list[str]
     log: Path
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | spawn.ForkedNode | None = None
 
 
 def tail(path: Path, lines: int = 15) -> str:
@@ -71,8 +73,16 @@ class Supervisor:
         self.progress = progress
 
     def start(self) -> None:
+        """Fork each child from this process with the node code loaded (sil/spawn.py,
+        ~1 ms a child), or, with other threads running here, start it with exec."""
+        fork = spawn.can_fork()
+        if fork:
+            spawn.preload()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         for c in self.children:
+            if fork:
+                c.proc = spawn.fork_node(c.argv, c.log)
+                continue
             with c.log.open("wb") as log:
                 c.proc = subprocess.Popen(c.argv, stdin=subprocess.DEVNULL, stdout=log,
                                           stderr=subprocess.STDOUT, env=env)
@@ -161,7 +171,8 @@ def make_throwaway_keys(run_dir: Path) -> None:
 
 def run_children(scenario: Path, run_dir: Path, mode: str, ids, timeout_s: float,
                  throwaway_keys: bool = False, progress=None) -> float:
-    """Run every process of the scenario to completion; return the wall time [s]."""
+    """Run every process of the scenario to completion; return the wall times [s]:
+    ``start_up_s`` until every process reported ready, ``wall_s`` in all."""
     if throwaway_keys:
         make_throwaway_keys(run_dir)
     sup = Supervisor(plan(scenario, run_dir, mode, ids), run_dir, timeout_s, progress)
@@ -169,7 +180,8 @@ def run_children(scenario: Path, run_dir: Path, mode: str, ids, timeout_s: float
     try:
         sup.start()
         sup.wait_ready()
+        ready = time.perf_counter() - t0
         sup.wait_done()
     finally:
         sup.stop_all()
-    return time.perf_counter() - t0
+    return {"start_up_s": ready, "wall_s": time.perf_counter() - t0}

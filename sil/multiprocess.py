@@ -80,9 +80,11 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run.duration_s
     signing = scn.mavlink.signing
     credentials_dir(loaded, run_dir)   # throwaway Zenoh credentials, before any process starts
-    run_children(scenario_file, run_dir, mode, ids, timeout,
-                 throwaway_keys=signing.enabled and signing.generate, progress=progress)
-    return collect(loaded, mode, run_dir, "completed", recorder)
+    timing = run_children(scenario_file, run_dir, mode, ids, timeout,
+                          throwaway_keys=signing.enabled and signing.generate, progress=progress)
+    result = collect(loaded, mode, run_dir, "completed", recorder)
+    result.extra["start_up_s"] = round(timing["start_up_s"], 3)   # until every process is ready
+    return result
 
 
 def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str,

@@ -21,8 +21,9 @@ from runtime.cli import main
 from runtime.ports import free_port_base
 
 SCENARIO = PAPER / "strategy2-event.toml"
-NOT_REPRODUCIBLE = {"wall_time_s", "realtime_factor", "mode", "processes", "deadline_misses",
-                    "loop_jitter_p99_ms", "router_rejected", "cpu_s", "loop_cpu_us_per_tick",
+NOT_REPRODUCIBLE = {"wall_time_s", "realtime_factor", "start_up_s", "mode", "processes",
+                    "deadline_misses", "loop_jitter_p99_ms", "router_rejected", "cpu_s",
+                    "loop_cpu_us_per_tick",
                     "autopilot_time_split_s", "inbox_drops", "clock_rejected",
                     "mavlink_drops"}   # transport counters: in-process has no MAVLink
 

@@ -17,7 +17,9 @@
 5. ``--fleet 3,8,...``: the chosen modes (bare, inprocess, lockstep) for fleets of each
    size made by tools/fleet.py (``fleet_scenario(n, --topology)``, written to a temp
    TOML); reports speed and the per-vehicle cost in vehicle-sim-seconds per wall second
-   (n x sim / wall: flat in n means the cost per vehicle does not grow with the fleet).
+   (n x sim / wall: flat in n means the cost per vehicle does not grow with the fleet);
+   lockstep also its start-up (until every process is ready) and CPU per tick per role;
+   with ``--realtime-s S`` a real-time run of S s per fleet size (deadline misses, jitter).
 6. ``--sweep-runs N --sweep-jobs 1,2``: sweep throughput. One ``cpf run`` subprocess of
    the paper scenario (in-process, as a sweep runs it) gives one run's wall time t1; then
    ``cpf sweep --seeds 1-N --jobs J`` for each J (wall T_J, summary and plots included):
@@ -80,12 +82,14 @@ def processes(loaded, mode: str, overrides, scenario: Path = SCENARIO) -> dict:
             tomli_w.dump(loaded.resolved_dict(), f)
         result = simulate_processes(loaded, mode, tmp, tmp / "scenario.resolved.toml")
     keep = ("loop_cpu_us_per_tick", "autopilot_time_split_s", "deadline_misses",
-            "loop_jitter_p99_ms", "pace", "delivery_lateness_p99_ms")
+            "loop_jitter_p99_ms", "pace", "delivery_lateness_p99_ms", "start_up_s")
     return {"wall_s": result.wall_time_s, **{k: result.extra[k] for k in keep if k in result.extra}}
 
 
-def fleet_axis(sizes, modes, topology: str, overrides, repeat: int) -> dict:
-    """Speed and per-vehicle cost (vehicle-sim-s per wall s) of each mode per fleet size."""
+def fleet_axis(sizes, modes, topology: str, overrides, repeat: int, realtime_s: float = 0.0) -> dict:
+    """Speed and per-vehicle cost (vehicle-sim-s per wall s) of each mode per fleet size;
+    lockstep also its start-up (until every process is ready) and mean CPU per tick of
+    each role; with ``realtime_s`` > 0 a real-time run of that length per size too."""
     from fleet import fleet_scenario
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -99,13 +103,33 @@ def fleet_axis(sizes, modes, topology: str, overrides, repeat: int) -> dict:
                        "lockstep": lambda: processes(loaded, "lockstep", overrides, path)}
             for mode in modes:
                 r = best_of(runners[mode], repeat)
-                r = {"wall_s": r["wall_s"], "speed_x_realtime": sim_s / r["wall_s"],
-                     "vehicle_s_per_s": n * sim_s / r["wall_s"]}
-                out.setdefault(mode, {})[n] = r
-                print(f"fleet {n:3d} {mode:10s} {r['wall_s']:8.3f} s wall  "
-                      f"{r['speed_x_realtime']:8.1f}x real time  "
-                      f"{r['vehicle_s_per_s']:8.0f} vehicle-s/s", flush=True)
+                line = {"wall_s": r["wall_s"], "speed_x_realtime": sim_s / r["wall_s"],
+                        "vehicle_s_per_s": n * sim_s / r["wall_s"]}
+                text = ""
+                if mode == "lockstep":
+                    line["start_up_s"] = r["start_up_s"]
+                    line["cpu_us_per_tick"] = _role_means(r["loop_cpu_us_per_tick"])
+                    text = f"  start-up {r['start_up_s']:5.2f} s  CPU/tick [us] {line['cpu_us_per_tick']}"
+                out.setdefault(mode, {})[n] = line
+                print(f"fleet {n:3d} {mode:10s} {line['wall_s']:8.3f} s wall  "
+                      f"{line['speed_x_realtime']:8.1f}x real time  "
+                      f"{line['vehicle_s_per_s']:8.0f} vehicle-s/s{text}", flush=True)
+            if realtime_s > 0:
+                rt = [*overrides, f"run.duration_s={realtime_s!r}"]
+                r = processes(load_scenario(path, rt), "realtime", rt, path)
+                out.setdefault("realtime", {})[n] = r
+                print(f"fleet {n:3d} realtime   {realtime_s:g} s: start-up {r['start_up_s']:5.2f} s  "
+                      f"pace {r['pace']:.4f}  deadline misses {r['deadline_misses']}  "
+                      f"jitter p99 {r['loop_jitter_p99_ms']:.2f} ms", flush=True)
     return out
+
+
+def _role_means(per_process: dict) -> dict:
+    """Mean of the per-process values of each role (autopilot, plant, router)."""
+    roles: dict[str, list[float]] = {}
+    for name, v in per_process.items():
+        roles.setdefault(name.split("-")[0], []).append(v)
+    return {role: round(sum(v) / len(v), 1) for role, v in sorted(roles.items())}
 
 
 def _cpf(*args) -> float:
@@ -220,7 +244,7 @@ def main(argv=None) -> int:
     if "lockstep" in results:
         print("lockstep CPU per tick [us]:", results["lockstep"]["loop_cpu_us_per_tick"])
         print("autopilot wall split [s]:", results["lockstep"]["autopilot_time_split_s"])
-    if args.realtime_s > 0:
+    if args.realtime_s > 0 and not args.fleet:
         rt_over = [f"run.duration_s={args.realtime_s!r}"]
         r = processes(load_scenario(SCENARIO, rt_over), "realtime", rt_over)
         results["realtime"] = r
@@ -229,7 +253,7 @@ def main(argv=None) -> int:
               f"(goal < 5), router lateness p99 {r['delivery_lateness_p99_ms']:.2f} ms")
     if args.fleet:
         results["fleet"] = fleet_axis(_ints(args.fleet, "--fleet"), modes or ["inprocess"],
-                                      args.topology, overrides, args.repeat)
+                                      args.topology, overrides, args.repeat, args.realtime_s)
     if args.sweep_runs > 0:
         extra = [] if args.duration is None else ["--duration", repr(args.duration)]
         sweep = sweep_throughput(args.sweep_runs, _ints(args.sweep_jobs, "--sweep-jobs"),

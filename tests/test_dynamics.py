@@ -174,3 +174,23 @@ def test_vehicle_file_not_text(tmp_path):
     p.write_bytes(b"\x00\xff\xfe")
     with pytest.raises(ConfigError):
         load_vehicle(p)
+
+
+def _rk4_textbook(state, tau, current, params, dt):
+    """The classical RK4 step in its vector form (the one rk4_step writes out)."""
+    k1 = derivatives(state, tau, current, params)
+    k2 = derivatives(tuple(a + 0.5 * dt * b for a, b in zip(state, k1)), tau, current, params)
+    k3 = derivatives(tuple(a + 0.5 * dt * b for a, b in zip(state, k2)), tau, current, params)
+    k4 = derivatives(tuple(a + dt * b for a, b in zip(state, k3)), tau, current, params)
+    return tuple(a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4))
+
+
+def test_written_out_rk4_gives_the_textbook_floats():
+    import random
+    rng = random.Random(7)
+    for _ in range(500):
+        s = tuple(rng.uniform(-3.0, 3.0) for _ in range(6))
+        tau = (rng.uniform(-80.0, 80.0), rng.uniform(-20.0, 20.0))
+        current = (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5))
+        assert rk4_step(s, tau, current, P, 0.02) == _rk4_textbook(s, tau, current, P, 0.02)

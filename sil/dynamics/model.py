@@ -51,15 +51,23 @@ def derivatives(state: State, tau: tuple[float, float], current: tuple[float, fl
 
 def rk4_step(state: State, tau: tuple[float, float], current: tuple[float, float],
              params: VehicleParams, dt: float) -> State:
-    """One classical Runge-Kutta step of ``derivatives`` with tau held over [t, t+dt]."""
-    k1 = derivatives(state, tau, current, params)
+    """One classical Runge-Kutta step of ``derivatives`` with tau held over [t, t+dt].
+
+    Written out component by component: the generator-expression form costs twice as
+    much on a 6-element state (measured) and gives the same floats (a test compares)."""
+    x, y, psi, u, v, r = state
     h = 0.5 * dt
-    s2 = tuple(a + h * b for a, b in zip(state, k1))
-    k2 = derivatives(s2, tau, current, params)
-    s3 = tuple(a + h * b for a, b in zip(state, k2))
-    k3 = derivatives(s3, tau, current, params)
-    s4 = tuple(a + dt * b for a, b in zip(state, k3))
-    k4 = derivatives(s4, tau, current, params)
+    a1, b1, c1, d1, e1, f1 = derivatives(state, tau, current, params)
+    a2, b2, c2, d2, e2, f2 = derivatives(
+        (x + h * a1, y + h * b1, psi + h * c1, u + h * d1, v + h * e1, r + h * f1),
+        tau, current, params)
+    a3, b3, c3, d3, e3, f3 = derivatives(
+        (x + h * a2, y + h * b2, psi + h * c2, u + h * d2, v + h * e2, r + h * f2),
+        tau, current, params)
+    a4, b4, c4, d4, e4, f4 = derivatives(
+        (x + dt * a3, y + dt * b3, psi + dt * c3, u + dt * d3, v + dt * e3, r + dt * f3),
+        tau, current, params)
     w = dt / 6.0
-    return tuple(a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                 for a, b1, b2, b3, b4 in zip(state, k1, k2, k3, k4))
+    return (x + w * (a1 + 2.0 * a2 + 2.0 * a3 + a4), y + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+            psi + w * (c1 + 2.0 * c2 + 2.0 * c3 + c4), u + w * (d1 + 2.0 * d2 + 2.0 * d3 + d4),
+            v + w * (e1 + 2.0 * e2 + 2.0 * e3 + e4), r + w * (f1 + 2.0 * f2 + 2.0 * f3 + f4))

@@ -142,6 +142,8 @@ def run_stock(proc) -> dict:
     vehicle_hb = None                     # the vehicle's own (component 1) last HEARTBEAT
     loop.start()
     for k in range(proc.n_ticks):
+        if proc.stop_requested:   # the router's STOP (a run until the path end): the boat
+            break                 # is left armed in GUIDED; Rover stops 3 s after the last target
         proc.drain_mavlink(0.0)
         now = time.monotonic()
         for msg in port.receiver.inbox:

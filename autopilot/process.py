@@ -7,6 +7,13 @@ k runs once the router's RELEASE(k, n), the first n payloads of the rx key (all 
 is due by t_k) and measurement k are in hand; then READY(k+1, sent) tells the router
 how many payloads this vehicle has put on its tx key by the end of tick k.
 Real time: each new measurement (the plant's fixed-rate loop) drives a tick.
+
+A run until the path end (docs/design.md section 5, "The end of a run"): every READY
+says whether this vehicle's target has reached the end of the path; the router ends
+the run with END(K+1) (lockstep) or a STOP message (real time), and the autopilot,
+after its last tick, disarms the vehicle and asks it to shut down (MAVLink
+COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM param1 0, then MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+param1 2), each re-sent until acknowledged, within SHUTDOWN_S.
 """
 from __future__ import annotations
 
@@ -21,9 +28,9 @@ from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
 from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.link_signing import link_signing
-from comms.mavlink_vehicle import VehicleCodec
-from comms.messages import (ACK, LOST, READY, STATE, DecodeError, GammaMessage, InboxFilter,
-                            decode, encode)
+from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, VehicleCodec
+from comms.messages import (ACK, LOST, READY, STATE, STOP, DecodeError, GammaMessage,
+                            InboxFilter, decode, encode)
 from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
@@ -37,6 +44,7 @@ RESEND_S = 0.05        # re-send the last setpoint after this much silence from 
 RESEND_READY_S = 0.2   # re-send READY after this much silence from the router
 STALL_S = 30.0
 CONNECT_S = 30.0
+SHUTDOWN_S = 10.0      # disarm and shutdown at the end of a run until the path end, each
 NAMED_VALUES = (("gamma", 0), ("v_tilde", 2), ("gamma_dot", 1))  # Telemetry indices
 
 
@@ -46,7 +54,12 @@ class AutopilotProcess:
         self.vid, self.run_dir = vehicle_id, run_dir
         self.node = autopilot_node(loaded, vehicle_id)
         self.dt_us = self.node.cfg.dt_us
-        self.n_ticks = round(scn.run.duration_s * 1e6 / self.dt_us)
+        self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
+        self.until_path_end = scn.until_path_end
+        self.path_length = scn.path_length_m()
+        self.arrival: int | None = None   # the tick whose step took the target to the end
+        self.end_tick: int | None = None  # lockstep: END(k) came (tick k is not run)
+        self.stop_requested = False       # real time: the router's STOP came
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
         self.mav_type = MAV_TYPES[scn.mavlink.vehicle_type]
@@ -109,10 +122,18 @@ class AutopilotProcess:
                 msg = decode(payload)
             except DecodeError:
                 self.filter.dropped["malformed"] += 1
-            if msg is not None and msg.kind not in (STATE, ACK, LOST):
+            # STOP ends a real-time run; lockstep ends with the END clock mark
+            if msg is not None and msg.kind not in ((STATE, ACK, LOST) if self.clock is not None
+                                                    else (STATE, ACK, LOST, STOP)):
                 self.filter.dropped["unexpected_kind"] += 1
                 msg = None
             ok = msg is not None and self.filter.accept(msg, now)
+            if ok and msg.kind == STOP:
+                if not self.stop_requested:
+                    print(f"autopilot {self.vid}: the router ends the run (every target has "
+                          "reached the end of the path)", flush=True)
+                self.stop_requested = True
+                continue
             if ok and msg.kind == LOST:
                 print(f"autopilot {self.vid}: neighbour {msg.sender} lost (silent); coordinating "
                       "without it until it is heard again", flush=True)
@@ -130,8 +151,10 @@ class AutopilotProcess:
             except DecodeError as exc:
                 self.clock_rejected[exc.reason] += 1
                 continue
-            if mark.kind != lockstep_clock.RELEASE or mark.vehicle_id != self.vid:
+            if mark.kind == lockstep_clock.READY or mark.vehicle_id != self.vid:
                 self.clock_rejected["not_for_this_vehicle"] += 1
+            elif mark.kind == lockstep_clock.END:   # tick mark.tick is past the run's end
+                self.end_tick = mark.tick if self.end_tick is None else min(self.end_tick, mark.tick)
             elif mark.tick >= k:  # with lookahead, marks of later ticks come early
                 self.release_counts[mark.tick] = mark.count
         return bool(datagrams)
@@ -172,6 +195,8 @@ class AutopilotProcess:
         self.last_used, self.last_used_wall = meas, time.monotonic()
         self.port.now_us = meas.t_us
         sp, outbox, telemetry = self.node.step(meas, inbox)
+        if self.arrival is None and self.node.gamma >= self.path_length:   # gamma(t_k+1)
+            self.arrival = k
         codec = self.port.codec
         for msg in outbox:
             self.bus.send(encode(msg))
@@ -213,13 +238,16 @@ class AutopilotProcess:
               f"in {time.monotonic() - t0:.2f} s", flush=True)
 
     def ready(self, k: int) -> None:
-        """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh."""
+        """Lockstep: READY(k, payloads sent) on the clock; real time: progress on Zenoh.
+        Both say 1 + the arrival tick once the target has reached the path's end."""
+        arrived = 0 if self.arrival is None or self.arrival >= k else self.arrival + 1
         if self.clock is not None:
             sent = self.bus.sent - self.fences   # gamma messages only
-            mark = lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, sent)
+            mark = lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, sent, arrived)
             self.clock.send(lockstep_clock.encode_mark(mark))
         else:
-            self.bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY)))
+            self.bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY,
+                                              ack_seq=arrived)))
 
     def fence(self) -> None:
         """Lockstep fence on Zenoh (comms/lockstep_clock.py): the router starts this
@@ -264,8 +292,10 @@ class AutopilotProcess:
         self.ready(0)
         for k in range(self.n_ticks):
             a = now()
-            self.wait(f"RELEASE({k}) from the router", lambda: k in self.release_counts,
-                      lambda: self.poll_release(k))
+            self.wait(f"RELEASE({k}) from the router", lambda: k in self.release_counts
+                      or self.ended(k), lambda: self.poll_release(k))
+            if self.ended(k):   # END(k): tick k - 1 was the last
+                break
             self.wait(f"the gamma messages released for tick {k}", lambda: self.released(k),
                       lambda: self.drain_bus(RESEND_READY_S))
             b = now()
@@ -278,7 +308,10 @@ class AutopilotProcess:
             waits["compute_s"] += now() - c
         wall = now() - t0
         cpu1 = cpu_times()
-        self.finish_plant()
+        if self.until_path_end:
+            self.shut_down_plant()
+        else:
+            self.finish_plant()
         return {"wall_s": wall, "loop_cpu_s": cpu1["user_s"] + cpu1["sys_s"] - cpu0["user_s"]
                 - cpu0["sys_s"], **{k: round(v, 4) for k, v in waits.items()}}
 
@@ -289,9 +322,27 @@ class AutopilotProcess:
         self.port.now_us = n * self.dt_us
         self.port.send(self.port.codec.encode_setpoint(Setpoint(n * self.dt_us, 0.0, 0.0), self.vid))
 
+    def ended(self, k: int) -> bool:
+        """Lockstep, a run until the path end: END has come for a tick <= k."""
+        return self.until_path_end and self.end_tick is not None and k >= self.end_tick
+
+    def shut_down_plant(self) -> None:
+        """The end of a run until the path end: once the plant has integrated the last
+        tick (lockstep: its next measurement is in), disarm it and ask it to shut down
+        (ArduPilot refuses shutdown while armed), each confirmed by COMMAND_ACK and
+        re-sent on silence (autopilot/companion.py)."""
+        if self.clock is not None and self.node.tick is not None:
+            n = self.node.tick + 1
+            self.wait(f"final measurement {n}", lambda: n in self.measurements, self.resend_or_poll)
+        self.port.receiver.keep = companion.KEEP   # acks and texts are kept again
+        up = companion.BringUp(self, self.port.codec, SHUTDOWN_S)
+        up.command("disarming", CMD_ARM_DISARM, 0.0)
+        up.command("shutdown", CMD_SHUTDOWN, 2.0)
+        print(f"autopilot {self.vid}: end of the path: vehicle disarmed and shut down", flush=True)
+
     def run_realtime(self) -> dict:
         intervals, last_k, t_last, t_first = [], -1, None, time.monotonic()
-        while last_k < self.n_ticks - 1:
+        while last_k < self.n_ticks - 1 and not self.stop_requested:
             self.wait("measurement from the plant", lambda: any(t > last_k for t in self.measurements),
                       lambda: self.drain_mavlink(0.5))
             k = max(self.measurements)
@@ -307,6 +358,8 @@ class AutopilotProcess:
             self.counts["skipped_ticks"] += max(0, k - last_k - 1)
             self.tick(k, meas, self.take_inbox(None))
             last_k = k
+        if self.until_path_end:
+            self.shut_down_plant()
         period = self.dt_us * 1e-6
         jitter = sorted(abs(x - period) for x in intervals) or [0.0]
         return {"wall_s": time.monotonic() - t_first,
@@ -316,6 +369,7 @@ class AutopilotProcess:
 
     def finish(self, loop_stats: dict | None) -> None:
         stats = {"broadcasts": self.node.broadcasts, "counts": self.counts,
+                 "arrival_tick": self.arrival,
                  "measurement_drops": self.measurement_drops,
                  "loop_wall_s": (loop_stats or {}).get("wall_s"),
                  "inbox_dropped": dict(self.filter.dropped), "inbox_accepted": self.filter.accepted,

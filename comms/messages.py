@@ -15,7 +15,14 @@ refused with reason ``version``.
   stops once every vehicle has reached the end); in lockstep, sent once at the start
   as the fence of comms/lockstep_clock.py (whose own READY / RELEASE marks travel on
   UDP, not here). RELEASE is reserved (schema v2 kept it): the router refuses it
-  from vehicles and vehicles drop it.
+  from vehicles and vehicles drop it. A real-time READY's ``ack_seq`` is 1 + the
+  tick at which the sender's target reached the end of its path (0: not yet), so the
+  router can end a run until the path end (docs/design.md section 5);
+- LOST (router only): vehicle ``sender`` has been silent (real time);
+- STOP (router only, ``sender`` = ROUTER_ID = 0, never a vehicle's id): every target
+  has reached the end of the path; the addressee stops after its tick (real time).
+  The router refuses it on every ``tx`` key and the inbox filter drops one from any
+  other sender (``stop_not_from_router``).
 """
 from __future__ import annotations
 
@@ -31,7 +38,10 @@ STATE, ACK, READY, RELEASE = 0, 1, 2, 3
 # LOST: from the router only (the access control lets nobody else put on rx/<i>):
 # vehicle ``sender`` has been silent past run.vehicle_timeout_s (real time)
 LOST = 4
-KINDS = (STATE, ACK, READY, RELEASE, LOST)
+# STOP: from the router only, sender ROUTER_ID (vehicle ids are 1..255): the run ends
+STOP = 5
+ROUTER_ID = 0
+KINDS = (STATE, ACK, READY, RELEASE, LOST, STOP)
 _FORMAT = struct.Struct("<BBBBHHHHIIdd")
 WIRE_SIZE = _FORMAT.size
 MAX_ABS_GAMMA = 1e7  # [m]: far beyond any path; larger is garbage
@@ -91,7 +101,8 @@ class InboxFilter:
     """Drops (and counts by reason) what a vehicle must not act on.
 
     Reasons: the DecodeError reasons, ``unknown_sender``, ``own_message``,
-    ``future_stamp`` (t_send beyond the receiver's clock ``now_s`` + FUTURE_MARGIN_S;
+    ``stop_not_from_router`` (a STOP whose sender is not the router or that is
+    addressed to another vehicle), ``future_stamp`` (t_send beyond the receiver's clock ``now_s`` + FUTURE_MARGIN_S;
     checked only where clocks are shared: lockstep and in-process), ``seq_jump``
     (further ahead of the sender's last accepted sequence number than lost messages
     explain), ``gamma_jump`` (a STATE gamma further from the sender's last accepted one,
@@ -122,6 +133,11 @@ class InboxFilter:
         return msg if self.accept(msg, now_s) else None
 
     def accept(self, msg: GammaMessage, now_s: float | None = None) -> bool:
+        if msg.kind == STOP:   # the router's alone; it changes no per-sender state
+            if msg.sender != ROUTER_ID or msg.dst != self.own_id:
+                return self._drop("stop_not_from_router")
+            self.accepted += 1
+            return True
         if msg.sender == self.own_id:
             return self._drop("own_message")
         if msg.sender not in self.known:

@@ -7,6 +7,9 @@ of tick k-1 are in: the router releases every copy due by t_k to its destination
 then a RELEASE(k, count) mark to every vehicle naming how many payloads it has been
 given so far: a vehicle holding RELEASE(k) and that many payloads holds everything
 due to it by t_k.
+The end (runtime/run_end.py): each READY carries the sender's arrival tick; once the
+run's last tick K is known, nothing due after t_(K+1) is released and each vehicle
+gets END(K+1) in place of RELEASE(K+1).
 Real time: copies are released when the wall clock reaches their due time.
 """
 from __future__ import annotations
@@ -15,15 +18,16 @@ from collections import Counter
 from typing import NamedTuple
 
 from comms.channel import Channel
-from comms.lockstep_clock import RELEASE, ClockMark
+from comms.lockstep_clock import END, RELEASE, ClockMark
 from comms.messages import ACK, READY, STATE, DecodeError, decode, decode_truth
+from runtime.run_end import RunEnd
 
 
 class Release(NamedTuple):
     """What the router sends now: gamma payload copies (Zenoh) and clock marks (UDP)."""
 
     data: list      # (destination id, payload)
-    marks: list     # (destination id, ClockMark RELEASE)
+    marks: list     # (destination id, ClockMark RELEASE or END)
 
 
 READY_AHEAD_US = 10_000_000   # real time: how far a READY may run ahead of the router's clock
@@ -36,9 +40,11 @@ def _nothing() -> Release:
 class RouterCore:
     """``positions_needed``: the channel has distance-dependent delays, so a message
     is scheduled only once the plants' true positions at its sender's tick are in
-    (``on_truth``); it then waits in ``deferred``."""
+    (``on_truth``); it then waits in ``deferred``. ``end``: when the run ends (a
+    ``RunEnd`` with this router's lookahead; None: never, releases are unbounded)."""
 
-    def __init__(self, channel: Channel, vehicle_ids, dt_us: int, positions_needed: bool = False):
+    def __init__(self, channel: Channel, vehicle_ids, dt_us: int, positions_needed: bool = False,
+                 end: RunEnd | None = None):
         self.channel = channel
         self.ids = tuple(sorted(vehicle_ids))
         self.dt_us = dt_us
@@ -49,10 +55,11 @@ class RouterCore:
         self.delivered: Counter[int] = Counter()   # copies given to each rx key
         self.held: dict[int, tuple[int, int]] = {}  # vehicle -> READY (tick, count) ahead of its data
         self.fenced: set[int] = set()               # vehicles whose Zenoh fence is in
-        self.marks: dict[int, dict[int, int]] = {i: {} for i in self.ids}  # id -> tick -> count
+        self.marks: dict[int, dict[int, ClockMark]] = {i: {} for i in self.ids}  # id -> tick -> mark
         # Lookahead: nothing sent after READY(r) is due before t_(r+1) + min delay, so
         # RELEASE(r + L) is safe as soon as every vehicle is READY(r).
         self.lookahead = channel.min_delay_us() // dt_us
+        self.end = end
         self.positions_needed = positions_needed
         self.truth: dict[int, dict[int, tuple[float, float]]] = {}   # tick -> id -> (x, y)
         self.deferred: list[tuple] = []
@@ -101,6 +108,9 @@ class RouterCore:
                     self.rejected["future_ready"] += 1
                     return _nothing()
                 self.ready[vehicle_id] = max(msg.seq, self.ready.get(vehicle_id, -1))
+                # ack_seq: 1 + the tick its target reached the path's end (0: not yet)
+                if msg.ack_seq and self.end is not None and msg.ack_seq <= msg.seq:
+                    self.end.arrive(vehicle_id, msg.ack_seq - 1)
                 return _nothing()
             self.fenced.add(vehicle_id)
             return self._unhold(vehicle_id)
@@ -117,19 +127,22 @@ class RouterCore:
             self.rejected["unexpected_kind"] += 1
         return self._unhold(vehicle_id)
 
-    def on_ready(self, vehicle_id: int, tick: int, count: int) -> Release:
+    def on_ready(self, vehicle_id: int, tick: int, count: int, arrived: int = 0) -> Release:
         """Lockstep READY(tick, count) from ``vehicle_id``'s clock socket.
 
         Acted on once ``count`` payloads from it are in (held until then). A repeated
         READY(k) is answered with the marks of ticks >= k again (one may have been
-        lost); an older one is counted as stale."""
+        lost); an older one is counted as stale. ``arrived``: 1 + the tick its target
+        arrived at (0: not yet); a fact, kept from the first READY that says it."""
+        if arrived and self.end is not None and arrived <= tick:
+            self.end.arrive(vehicle_id, arrived - 1)
         last = self.ready.get(vehicle_id, -1)
         if tick < last:
             self.rejected["stale_ready"] += 1
             return _nothing()
         if tick == last:
-            return Release([], [(vehicle_id, ClockMark(RELEASE, vehicle_id, t, c))
-                                for t, c in sorted(self.marks[vehicle_id].items()) if t >= tick])
+            return Release([], [(vehicle_id, m)
+                                for t, m in sorted(self.marks[vehicle_id].items()) if t >= tick])
         if count > self.received[vehicle_id] or vehicle_id not in self.fenced:
             if tick >= self.held.get(vehicle_id, (-1, 0))[0]:
                 self.held[vehicle_id] = (tick, count)
@@ -155,16 +168,26 @@ class RouterCore:
         if self.positions_needed and not self._schedule_deferred(r):
             return out
         tick = r + self.lookahead
+        limit = None if self.end is None else self.end.limit()
+        if limit is not None:
+            tick = min(tick, limit)   # nothing due after t_(K+1)
         while self.released_tick < tick:
             self.released_tick += 1
             copies = self.channel.release(self.released_tick * self.dt_us)
             out.data.extend(copies)
             for dst, _ in copies:
                 self.delivered[dst] += 1
+            kind = END if self.released_tick == limit else RELEASE
             for i in self.ids:
-                self.marks[i][self.released_tick] = self.delivered[i]
-                out.marks.append((i, ClockMark(RELEASE, i, self.released_tick, self.delivered[i])))
+                mark = ClockMark(kind, i, self.released_tick, self.delivered[i])
+                self.marks[i][self.released_tick] = mark
+                out.marks.append((i, mark))
         return out
+
+    def ended(self) -> bool:
+        """Lockstep: END is out and every vehicle has finished the last tick."""
+        return self.end is not None and self.released_tick >= self.end.limit() \
+            and self.all_ready(self.released_tick)
 
     def _schedule_deferred(self, r: int) -> bool:
         """Schedule the deferred messages stamped <= t_r once truth at tick r-1 is in."""

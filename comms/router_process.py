@@ -2,6 +2,9 @@
 
 Every gamma message goes through here; the channel model decides who gets it and
 when. The ledger (``router.jsonl``) and counters go to the run directory at the end.
+The router also decides when a run until the path end ends (docs/design.md section 5):
+in lockstep by END marks (comms/router.py), in real time by a STOP message to every
+vehicle once every vehicle not lost has reported its target at the path's end.
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from comms.build import channel_from_scenario, uses_distance
 from comms.channel import LedgerFile
 from comms.lockstep_clock import READY, decode_mark, encode_mark
 from comms.mavlink_udp import UdpEndpoint, resolved
-from comms.messages import LOST, DecodeError, GammaMessage, encode
+from comms.messages import LOST, ROUTER_ID, STOP, DecodeError, GammaMessage, encode
 from comms.router import RouterCore
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
@@ -25,11 +28,15 @@ from runtime.endpoints import autopilot_clock_address, router_clock_address, rou
 from runtime.node_io import Stalled, cpu_times
 from comms.zenoh_auth import credentials_dir, router_auth
 from runtime.process import Stopped, mark_ready
+from runtime.run_end import RunEnd
 
 STALL_S = 30.0
 LEDGER_TICKS = 1000          # router.jsonl grows by batches of about this many ticks
 REALTIME_LEDGER_LAG_S = 10.0  # real time: a copy may reach the router this late
 PROGRESS_S = 0.5   # progress.json at most this often (wall clock)
+# lockstep, a run until the path end: after the last READY, answer repeated READYs (a
+# lost END) until the clock socket has been quiet this long (vehicles re-send at 0.2 s)
+END_LINGER_S = 0.5
 
 
 class RouterProcess:
@@ -38,10 +45,16 @@ class RouterProcess:
         self.run_dir = run_dir
         self.ids = sorted(v.id for v in scn.vehicles)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
-        self.n_ticks = round(scn.run.duration_s * 1e6 / self.dt_us)
+        self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
+        self.until_path_end = scn.until_path_end
         distance = uses_distance(scn)   # the plants then send their true positions here
         channel = channel_from_scenario(scn)
-        self.core = RouterCore(channel, self.ids, self.dt_us, positions_needed=distance)
+        # real time has no lookahead: the run ends when the last target arrives
+        lookahead = channel.min_delay_us() // self.dt_us if mode == "lockstep" else 0
+        self.end = RunEnd(self.ids, self.n_ticks, lookahead, self.until_path_end)
+        self.core = RouterCore(channel, self.ids, self.dt_us, positions_needed=distance,
+                               end=self.end)
+        self.end_summary: dict | None = None
         # the clock socket first: a port in use fails before Zenoh opens
         self.clock = UdpEndpoint(*router_clock_address(scn)) if mode == "lockstep" else None
         directory = credentials_dir(loaded, run_dir)   # comms/zenoh_auth.py (None: off)
@@ -83,7 +96,7 @@ class RouterProcess:
                 self.clock.send_to(encode_mark(mark), self.clock_peers[dst])
             progress[0] = time.monotonic()
             self.stream_ledger(0)
-            if self.core.all_ready(self.n_ticks):
+            if self.core.ended():
                 done.set()
 
         def on_item(item) -> None:   # Zenoh's thread
@@ -94,10 +107,20 @@ class RouterProcess:
                     send(self.core.on_payload(*item))
 
         self.link.handle_in_callbacks(on_item)
-        while not done.is_set():
+        quiet_since = None
+        while True:
+            if done.is_set():   # a fixed duration: the vehicles wait for no mark after it
+                if not self.until_path_end:
+                    break
+                quiet_since = quiet_since or time.monotonic()
+                if time.monotonic() - quiet_since > END_LINGER_S:
+                    break
             with lock:
                 self.report_progress()
-            for datagram, address in self.clock.recv_from(0.5):
+            datagrams = self.clock.recv_from(0.1 if done.is_set() else 0.5)
+            if datagrams and done.is_set():
+                quiet_since = time.monotonic()
+            for datagram, address in datagrams:
                 try:
                     mark = decode_mark(datagram)
                 except DecodeError as exc:
@@ -110,12 +133,15 @@ class RouterProcess:
                     self.clock_rejected["wrong_address"] += 1
                     continue
                 with lock:
-                    send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count))
+                    send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count, mark.arrived))
             if self.link.handler_error is not None:
                 raise self.link.handler_error
-            if time.monotonic() - progress[0] > STALL_S:
-                missing = [i for i in self.ids if self.core.ready.get(i, -1) < self.n_ticks]
+            if not done.is_set() and time.monotonic() - progress[0] > STALL_S:
+                limit = self.end.limit()
+                missing = [i for i in self.ids if self.core.ready.get(i, -1) < limit]
                 raise Stalled(f"router: vehicles {missing} silent for {STALL_S:.0f} s")
+        with lock:
+            self.end_summary = self.end.summary(self.dt_us)
         cpu1 = cpu_times()
         self.loop_cpu_s = cpu1["user_s"] + cpu1["sys_s"] - self.cpu0["user_s"] - self.cpu0["sys_s"]
 
@@ -126,6 +152,9 @@ class RouterProcess:
         if self.core.positions_needed:
             channel.positions = self.realtime_positions
         while not self.core.all_ready(self.n_ticks, excluding=self.lost):
+            if self.until_path_end and self.all_arrived():
+                self.stop_vehicles(time.monotonic() - t0)
+                break
             now_us = round((time.monotonic() - t0) * 1e6)
             due = channel.next_due_us()
             wait_s = 0.2 if due is None else min(0.2, max(0.0, (due - now_us) * 1e-6))
@@ -143,6 +172,24 @@ class RouterProcess:
                 self.lateness_s.append((now_us - due) * 1e-6)
                 for dst, out in channel.release(due, now_us * 1e-6):
                     self.link.deliver(dst, out)
+        if self.end_summary is None:   # every vehicle not lost reached the last tick
+            last = min((self.core.ready.get(i, 0) for i in self.ids if i not in self.lost),
+                       default=self.n_ticks) - 1
+            self.end_summary = self.end.summary(self.dt_us, last)
+
+    def all_arrived(self) -> bool:
+        """Real time: every vehicle not lost has reported its target at the path's end."""
+        return all(i in self.end.arrivals for i in self.ids if i not in self.lost)
+
+    def stop_vehicles(self, t_s: float) -> None:
+        """Real time: a STOP (router only) on every vehicle's rx key; the run ends with
+        the tick every vehicle not lost has finished (its READY says how far it is)."""
+        for i in self.ids:
+            self.link.deliver(i, encode(GammaMessage(ROUTER_ID, 1, t_s, 0.0, STOP, dst=i)))
+        last = min(self.core.ready.get(i, 0) for i in self.ids if i not in self.lost) - 1
+        self.end_summary = self.end.summary(self.dt_us, last)
+        print(f"router: every target has reached the end of the path; stopping the vehicles "
+              f"after tick {last}", flush=True)
 
     def stream_ledger(self, lag_ticks: int) -> None:
         """Every LEDGER_TICKS ticks, append to router.jsonl the records sent before the
@@ -205,7 +252,7 @@ class RouterProcess:
         stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
-                     loop_cpu_s=getattr(self, 'loop_cpu_s', None),
+                     loop_cpu_s=getattr(self, 'loop_cpu_s', None), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)
         raw = run_dir / "raw"
         raw.mkdir(parents=True, exist_ok=True)

@@ -26,8 +26,15 @@ from runtime.vehicle import VehicleParams, load_vehicle
 
 
 class RunCfg(Section):
+    """How long a run goes (docs/design.md section 5, "The end of a run"): a fixed
+    ``duration_s``, or, when it is omitted, until every vehicle's virtual target has
+    reached the end of the centre path (gamma_i >= its length), at most
+    ``max_duration_s`` (default: twice the path at path.speed_mps, see
+    ``Scenario.max_duration_s``). Setting both is an error."""
+
     name: str = "run"
-    duration_s: Annotated[float, Field(gt=0, le=1e6)] = 520.0
+    duration_s: Annotated[float, Field(gt=0, le=1e6)] | None = None
+    max_duration_s: Annotated[float, Field(gt=0, le=1e6)] | None = None
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 1
     control_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 10.0
     plant_rate_hz: Annotated[float, Field(gt=0, le=10000)] = 50.0
@@ -37,6 +44,11 @@ class RunCfg(Section):
 
     @model_validator(mode="after")
     def _rates(self):
+        if self.duration_s is not None and self.max_duration_s is not None:
+            raise ValueError(f"run.duration_s = {self.duration_s} and run.max_duration_s = "
+                             f"{self.max_duration_s} are both set: give run.duration_s for a "
+                             "fixed duration, or omit it to run until every target reaches the "
+                             "end of the path, capped by run.max_duration_s")
         ratio = self.plant_rate_hz / self.control_rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(f"run.plant_rate_hz = {self.plant_rate_hz}: must be a whole multiple "
@@ -286,6 +298,33 @@ class Scenario(Section):
                              f" must divide run.control_rate_hz ({self.run.control_rate_hz})")
         return self
 
+    # ---- how long the run goes (docs/design.md section 5) -----------------------------
+
+    @property
+    def until_path_end(self) -> bool:
+        """True: the run ends when every target reaches the path's end (or at the cap)."""
+        return self.run.duration_s is None
+
+    def path_length_m(self) -> float:
+        """Length of the centre path [m]: a target has arrived once gamma_i >= it."""
+        return self.path.centre().length
+
+    def max_duration_s(self) -> float:
+        """The cap of a run until the path end [s]: run.max_duration_s, or by default
+        twice the centre path at path.speed_mps, rounded up to a whole control tick,
+        at most 1e6 s."""
+        if self.run.max_duration_s is not None:
+            return self.run.max_duration_s
+        hz = self.run.control_rate_hz
+        ticks = math.ceil(2.0 * self.path_length_m() / self.path.speed_mps * hz - 1e-9)
+        return min(1e6, ticks / hz)
+
+    def run_ticks(self) -> int:
+        """Planned control ticks: the fixed duration's, or the cap's (a run until the path
+        end may stop earlier; its actual end is in metrics.json ``end``)."""
+        seconds = self.run.duration_s if self.run.duration_s is not None else self.max_duration_s()
+        return round(seconds * self.run.control_rate_hz)
+
     def max_gamma_rate_mps(self) -> float:
         """A bound on |d gamma / dt| no genuine vehicle exceeds (gamma messages beyond it
         are dropped): Strategy II's targets reach ~3.1 x the path speed at the start."""
@@ -388,7 +427,10 @@ def read_with_base(path: Path, depth: int = 0) -> dict:
     if not isinstance(parent, str) or depth > 8:
         raise ConfigError(f"'base' = {parent!r}: must name a TOML file (at most 8 levels)",
                           source=str(path))
-    return merge(read_with_base((path.parent / parent).resolve(), depth + 1), data)
+    base = read_with_base((path.parent / parent).resolve(), depth + 1)
+    _one_length(base, [f"run.{k}=" for k in _RUN_LENGTH if k in (data.get("run") or {})]
+                if isinstance(data.get("run"), dict) else [])
+    return merge(base, data)
 
 
 def load_scenario(path: str | Path, overrides: list[str] = ()) -> LoadedScenario:
@@ -397,6 +439,7 @@ def load_scenario(path: str | Path, overrides: list[str] = ()) -> LoadedScenario
 
     path = Path(path).resolve()
     data = apply_overrides(read_with_base(path), overrides)
+    _one_length(data, overrides)
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as exc:
@@ -410,6 +453,24 @@ def load_scenario(path: str | Path, overrides: list[str] = ()) -> LoadedScenario
             raise ConfigError(f"vehicles[{k}].model = {v.model!r}: {exc}", source=str(path)) from None
         model_paths[v.id] = model_path
     return LoadedScenario(scenario, path, models, model_paths)
+
+
+_RUN_LENGTH = ("duration_s", "max_duration_s")
+
+
+def _one_length(data: dict, overrides) -> None:
+    """A run's length given by an override (``--set``, ``cpf run --duration``, a sweep's
+    ``duration_s``), or by a file over its ``base``, replaces the other choice: giving
+    run.duration_s drops an inherited run.max_duration_s, and giving run.max_duration_s
+    (a run until the path end) drops an inherited run.duration_s. Both in one file, or
+    both overridden, stay an error (RunCfg)."""
+    keys = {str(o).partition("=")[0].strip() for o in overrides}
+    run = data.get("run")
+    if not isinstance(run, dict):
+        return
+    for given, other in (("duration_s", "max_duration_s"), ("max_duration_s", "duration_s")):
+        if f"run.{given}" in keys and f"run.{other}" not in keys:
+            run.pop(other, None)
 
 
 def _dotted(loc) -> str:

@@ -45,7 +45,7 @@ def resolve_port_base(args, overrides: list[str]) -> list[str]:
 def simulate(loaded, mode: str, out, show: bool, recorder, ledger=None):
     """Run in ``mode`` into ``recorder``; returns a SimResult. ``show``: a progress bar."""
     scn = loaded.scenario
-    n = round(scn.run.duration_s * scn.run.control_rate_hz)
+    n = scn.run_ticks()   # a run until the path end: its cap (it may end earlier)
     if mode != "inprocess":
         from sil.multiprocess import simulate_processes
         scenario_file = out / "scenario.resolved.toml"
@@ -72,8 +72,10 @@ def check_runnable(scn, mode: str) -> None:
     """ConfigError if a valid scenario still cannot run in ``mode`` (also used by ``cpf sweep``
     to refuse a sweep before any run starts)."""
     scn.check_mode(mode)
-    if scn.run.duration_s * scn.run.control_rate_hz < 1.0:
-        raise ConfigError(f"run.duration_s = {scn.run.duration_s} is shorter than one control "
+    key, seconds = ("run.duration_s", scn.run.duration_s) if not scn.until_path_end else \
+        ("run.max_duration_s", scn.max_duration_s())
+    if seconds * scn.run.control_rate_hz < 1.0:
+        raise ConfigError(f"{key} = {seconds} is shorter than one control "
                           f"period (1 / run.control_rate_hz = {1.0 / scn.run.control_rate_hz:g} s)")
 
 
@@ -133,9 +135,28 @@ def run_command(args) -> int:
     if error is not None:
         print(f"cpf: error: {error}\ncpf: what was recorded is in {out}", file=sys.stderr)
         return 1
+    warning = cap_warning(loaded, metrics)
+    if warning:
+        print(warning, file=sys.stderr)
     if not args.quiet:
         print(summary(out, metrics))
     return 0
+
+
+def cap_warning(loaded, metrics: dict) -> str | None:
+    """A run until the path end that stopped at its cap is completed, but says so,
+    naming the vehicles whose targets did not reach the end."""
+    end = metrics.get("end") or {}
+    if end.get("reason") != "cap":
+        return None
+    scn = loaded.scenario
+    missing = end.get("not_arrived", [])
+    who = (f"the targets of vehicles {missing} did not reach the end of the path "
+           f"(gamma < {scn.path_length_m():.1f} m)") if missing else \
+        "every target arrived, but too late for the run to end before the cap"
+    return (f"cpf: warning: the run stopped at its cap, run.max_duration_s = "
+            f"{scn.max_duration_s():g} s: {who}; raise run.max_duration_s, or look at the "
+            "current and the vehicles' speed")
 
 
 def _interrupt(signum, frame):
@@ -149,7 +170,7 @@ def writer(out, loaded):
     """The streaming recorder of a run at ``out`` (sil/run_writer.py)."""
     from sil.run_writer import RunWriter
     scn = loaded.scenario
-    return RunWriter(out, loaded, round(scn.run.duration_s * scn.run.control_rate_hz))
+    return RunWriter(out, loaded, scn.run_ticks())
 
 
 def salvage(loaded, mode: str, out, status: str, rec):
@@ -190,7 +211,7 @@ def write_outputs(out, loaded, result, args) -> dict:
         shown = "" if every == 1 else f" (every {every}th message shown)"
         plot_links(out / "plots" / "links.png", ledger,
                    f"{loaded.scenario.run.name}: link events{shown}",
-                   duration_s=loaded.scenario.run.duration_s)
+                   duration_s=result.sim_time_s)   # the actual end, either kind of run
     return metrics
 
 

@@ -4,6 +4,8 @@ Tick k for every vehicle, in id order: the autopilot steps on measurement k and 
 messages delivered for tick k; then the bus releases tick k's messages; then every
 plant integrates tick k's setpoint to produce measurement k+1. This is the order
 the lockstep multi-process run enforces with messages, so both give equal numbers.
+A run until the path end stops after tick K = K0 + L (runtime/run_end.py), K0 the
+tick whose step took the last target to the path's end, L the router's lookahead.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from comms.channel import Channel
 from comms.inmemory import InMemoryBus
 from comms.mavlink_codec import quantize_measurement, quantize_setpoint
 from runtime.config import LoadedScenario
+from runtime.run_end import RunEnd
 from runtime.signals import Setpoint
 from sil.build import flight_controller, plant_node
 from sil.record import Recorder
@@ -57,7 +60,10 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None, ledger=None) 
     bus = InMemoryBus(channel_from_scenario(scn, lambda t_s: {i: p.truth[:2] for i, p in plants.items()}),
                       {v.id: v.initial.gamma_m for v in scn.vehicles}, scn.max_gamma_rate_mps())
     dt_us = control_period_us(scn)
-    n_ticks = round(scn.run.duration_s * 1e6 / dt_us)
+    n_ticks = scn.run_ticks()
+    # the lockstep router's lookahead (comms/router.py), so both modes end at the same tick
+    end = RunEnd(ids, n_ticks, bus.channel.min_delay_us() // dt_us, scn.until_path_end)
+    length = scn.path_length_m()
     rec = Recorder() if recorder is None else recorder
     # Measurements and setpoints pass through MAVLink's float32 rounding, as on the wire.
     meas = {i: quantize_measurement(plants[i].measurement()) for i in ids}
@@ -67,7 +73,7 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None, ledger=None) 
     nodes = [(i, plants[i], autopilots[i], fcs[i]) for i in ids]
     status = "completed"
     try:
-        _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every,
+        _loop(end, length, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every,
               ledger)
     except KeyboardInterrupt:   # Ctrl-C: keep what was recorded, say so
         status = "interrupted"
@@ -75,19 +81,25 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None, ledger=None) 
     wall = time.perf_counter() - wall0
     if progress is not None and status == "completed":
         progress(n_ticks)
-    return SimResult(rec, wall, rec.whole_ticks(len(ids)) * dt_us * 1e-6,
+    ticks = rec.whole_ticks(len(ids))
+    extra = {"inbox_drops": bus.drops(), "processes": 1, **vehicle_records(fcs)}
+    if status == "completed":
+        extra["end"] = end.summary(dt_us, ticks - 1)
+    return SimResult(rec, wall, ticks * dt_us * 1e-6,
                      sum(p.steps for p in plants.values()),
                      sum(p.saturated_steps for p in plants.values()),
-                     bus.channel.counts(), {"inbox_drops": bus.drops(), "processes": 1,
-                                            **vehicle_records(fcs)},
-                     bus.channel, status)
+                     bus.channel.counts(), extra, bus.channel, status)
 
 
-def _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every,
+def _loop(end, length, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, every,
           ledger) -> None:
-    """Tick k for every vehicle (see the module docstring for the order)."""
+    """Tick k for every vehicle (see the module docstring for the order), while ``end``
+    (a RunEnd) says tick k is part of the run; a target whose step leaves its gamma at
+    or past ``length`` [m] has arrived at tick k."""
     add, add_estimates, take, send = rec.add, rec.add_estimates, bus.take, bus.send
-    for k in range(n_ticks):
+    k = -1
+    while end.runs(k + 1):
+        k += 1
         t_s = k * dt_us * 1e-6
         if ledger is not None and k % CHUNK_TICKS == 0:   # everything before t_k is sent
             with uninterrupted():
@@ -101,6 +113,8 @@ def _loop(n_ticks, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, 
             for msg in outbox:
                 send(msg)
             setpoints[i] = quantize_setpoint(sp)
+            if autopilot.gamma >= length:   # gamma after the step: gamma(t_k+1)
+                end.arrive(i, k)
         bus.release((k + 1) * dt_us)
         for i, plant, _, fc in nodes:
             # the plant process's order: failsafes, the guard, then the references

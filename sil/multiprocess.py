@@ -77,7 +77,8 @@ def simulate_processes(loaded: LoadedScenario, mode: str, run_dir: Path,
     in memory by default, or a streaming ``sil.run_writer.RunWriter``)."""
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
-    timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run.duration_s
+    # a run until the path end: its cap bounds it
+    timeout = 120.0 + (2.0 if mode == "realtime" else 0.05) * scn.run_ticks() / scn.run.control_rate_hz
     signing = scn.mavlink.signing
     credentials_dir(loaded, run_dir)   # throwaway Zenoh credentials, before any process starts
     run_children(scenario_file, run_dir, mode, ids, timeout,
@@ -94,8 +95,7 @@ def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str,
     dt_us = round(1e6 / scn.run.control_rate_hz)
     try:
         return _collect(run_dir, mode, ids, dt_us, status,
-                        Recorder() if recorder is None else recorder,
-                        round(scn.run.duration_s * 1e6 / dt_us))
+                        Recorder() if recorder is None else recorder, scn.run_ticks())
     finally:
         for name in ("raw", "ready", "keys", "failsafe"):   # made by this run; keys are throwaway
             shutil.rmtree(run_dir / name, ignore_errors=True)
@@ -104,7 +104,8 @@ def collect(loaded: LoadedScenario, mode: str, run_dir: Path, status: str,
 
 def stopped_short(stats: dict, n_ticks: int, dt_us: int) -> str | None:
     """Why a run whose processes all ended well is not complete: a node's record ends
-    before the run's last tick (e.g. an autopilot told to stop early), or None."""
+    before the run's last tick n_ticks - 1 (e.g. an autopilot told to stop early), or
+    None. A run until the path end: n_ticks is its actual end (the router's)."""
     short = {name: st["last_tick"] for name, st in stats.items() if st["last_tick"] < n_ticks - 1}
     if not short:
         return None
@@ -114,10 +115,15 @@ def stopped_short(stats: dict, n_ticks: int, dt_us: int) -> str | None:
 
 def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
              n_ticks: int) -> SimResult:
+    """``n_ticks``: the planned ticks; the router's ``end`` (when it decided one) says
+    where the run actually ended (comms/router_process.py)."""
+    router = json.loads((run_dir / "raw" / "router.json").read_text())
+    end = router.get("end")
+    if end is not None:
+        n_ticks = end["last_tick"] + 1
     stats = merge_rows(run_dir, ids, dt_us, rec)
     if status == "completed":
         status = stopped_short(stats, n_ticks, dt_us) or status
-    router = json.loads((run_dir / "raw" / "router.json").read_text())
     loops = [stats[f"{role}-{i}"]["loop"] or {} for role in ("plant", "autopilot") for i in ids]
     walls = [stats[f"autopilot-{i}"]["loop_wall_s"] for i in ids]
     extra = {
@@ -129,6 +135,8 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
         "router_rejected": router["rejected"],
         "lost_vehicles": router.get("lost_vehicles", []),
     }
+    if status == "completed" and end is not None:
+        extra["end"] = end
     if mode == "realtime" and status == "completed":
         plant_loops = [stats[f"plant-{i}"]["loop"] for i in ids]
         extra["pace"] = max(l["wall_s"] / l["sim_s"] for l in plant_loops)

@@ -79,7 +79,7 @@ def load_run(run_dir, label: str | None = None) -> RunSeries:
     loaded = load_scenario(d / "scenario.resolved.toml")
     scn = loaded.scenario
     ids = sorted(v.id for v in scn.vehicles)
-    planned = round(scn.run.duration_s * scn.run.control_rate_hz)
+    planned = scn.run_ticks()   # decimation only: the fixed duration's or the cap's ticks
     with tempfile.TemporaryDirectory(prefix="cpf-overlay-") as scratch:
         stats = RunStats(loaded, planned, Path(scratch))
         try:
@@ -97,7 +97,8 @@ def load_run(run_dir, label: str | None = None) -> RunSeries:
         lanes={i: np.array(lane.sample(grid)) for i, lane in lanes(scn).items()},
         offsets={v.id: v.lane_offset_m for v in scn.vehicles},
         formation=p["formation"], dist=p["dist"], delta_m=scn.outer_loop.delta_m,
-        duration_s=scn.run.duration_s, metrics=metrics)
+        # the actual end: a run until the path end may stop before its cap
+        duration_s=float(metrics.get("sim_time_s", float(p["t"][-1]))), metrics=metrics)
 
 
 def _feed(csv_path: Path, ids: list, stats: RunStats) -> None:

@@ -7,7 +7,11 @@ GUIDED setpoints that pass the guard, holds on a failsafe, and serves commands,
 parameters, the mission and telemetry on its links (sil/vehicle_server.py,
 sil/plant_links.py): the companion link and, with ``endpoints.gcs``, a ground station.
 
-Lockstep: integrate [t_k, t_k+1] when setpoint k arrives, then send measurement k+1.
+Lockstep: integrate [t_k, t_k+1] when setpoint k arrives, then send measurement k+1
+(truth row k is written then, so rows stop at the last tick integrated). The loop ends
+on the autopilot's end-of-run setpoint (stamped t_n, a fixed duration) or on an
+accepted shutdown (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, param1 2, refused while armed:
+sil/vehicle_server.py), which ends a run until the path end.
 A repeated or late setpoint never advances time twice: it gets the last measurement
 again, and so does silence (a lost datagram is re-sent, not waited for). Real time:
 a fixed-rate loop at the plant rate applies the newest accepted setpoint; its clock
@@ -59,7 +63,7 @@ class PlantProcess:
         self.base_gains, self.base_params = self.node.gains, self.node.params
         self.fc = flight_controller(loaded, vehicle_id)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
-        self.n_ticks = round(scn.run.duration_s * 1e6 / self.dt_us)
+        self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
         vtype = scn.mavlink.vehicle_type
@@ -249,11 +253,21 @@ class PlantProcess:
         self.server.announce()
 
     def record(self) -> None:
-        tick = self.node.t_us // self.dt_us
-        self.truth.append((tick, *self.node.truth))
+        """Truth row of the current tick, and its position to the router if it needs it."""
+        self.truth.append((self.node.t_us // self.dt_us, *self.node.truth))
+        self.publish_position()
+
+    def publish_position(self) -> None:
         if self.truth_pub is not None:
             x, y = self.node.truth[:2]
-            self.truth_pub.send(encode_truth(tick, x, y))
+            self.truth_pub.send(encode_truth(self.node.t_us // self.dt_us, x, y))
+
+    def shut_down(self) -> bool:
+        """An accepted shutdown command ends the loop (its ACK has been sent)."""
+        if self.server.shutdown_at is None:
+            return False
+        print(f"plant {self.vid}: shutdown at t = {self.server.shutdown_at:g} s", flush=True)
+        return True
 
     # ---- loops ----------------------------------------------------------------------
 
@@ -267,13 +281,15 @@ class PlantProcess:
 
     def _lockstep(self) -> None:
         k = 0
-        self.record()
+        self.publish_position()
         self.publish(k)
         last_progress = time.monotonic()
         companion = self.links["companion"]
         while k <= self.n_ticks:
             self.poll_gcs(throttled=True)
             signals = self.serve(companion, RESEND_S)
+            if self.shut_down():
+                return
             if not signals:
                 if time.monotonic() - last_progress > STALL_S:
                     raise Stalled(f"plant {self.vid}: no setpoint for tick {k} in {STALL_S:.0f} s")
@@ -287,11 +303,12 @@ class PlantProcess:
                     # a dropped setpoint still ends the tick: the vehicle keeps the last one
                     self.check_failsafes()
                     self.accept(sp)
+                    self.truth.append((k, *self.node.truth))   # the state at t_k
                     self.node.advance(*self.references())
                     k += 1
                     last_progress = time.monotonic()
                     if k < self.n_ticks:
-                        self.record()
+                        self.publish_position()
                     self.publish(k)
                 elif tick < k:
                     self.counts["duplicate_setpoints"] += 1
@@ -310,6 +327,8 @@ class PlantProcess:
             for sp in self.serve(companion, 0.0):
                 self.accept(sp)
             self.poll_gcs(throttled=False)
+            if self.shut_down():
+                break
             self.check_failsafes()
             if step % spt == 0:
                 self.record()
@@ -319,7 +338,7 @@ class PlantProcess:
                 self.publish((step + 1) // spt)
             loop.wait()
         wall = time.monotonic() - loop.t0
-        return dict(loop.stats(), wall_s=wall, sim_s=self.n_ticks * self.dt_us * 1e-6)
+        return dict(loop.stats(), wall_s=wall, sim_s=max(self.node.t_us, 1) * 1e-6)
 
     def _first_setpoint(self) -> None:
         """Real time starts when the autopilot sends its first setpoint (after arming

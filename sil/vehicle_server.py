@@ -13,7 +13,7 @@ import math
 
 from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
                                    CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
-                                   CMD_SET_MESSAGE_INTERVAL, MISSION_FRAMES,
+                                   CMD_SET_MESSAGE_INTERVAL, CMD_SHUTDOWN, MISSION_FRAMES,
                                    MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
                                    MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
                                    Command, FtpRequest, MissionRequest, NamedValue, ParamRequest,
@@ -44,6 +44,9 @@ class VehicleServer:
         self._announced = 0
         self.named_values: dict = {}   # the companion's newest NAMED_VALUE_FLOAT per name
         self.refused_commands = 0
+        # sim time [s] of an accepted MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 2): the
+        # plant's loop then ends (sil/plant_process.py); None while running
+        self.shutdown_at: float | None = None
 
     # ---- what goes out ------------------------------------------------------------
 
@@ -103,6 +106,18 @@ class VehicleServer:
             return self._ack(link, cmd.command, out.result.value, source)
         if cmd.command in (CMD_DO_SET_MODE, MSG_SET_MODE):
             return self._set_mode(link, cmd, source, t_s)
+        if cmd.command == CMD_SHUTDOWN:   # param1: 1 reboot, 2 shut down, 3 bootloader
+            if p[0] != 2.0:
+                return self._ack(link, cmd.command, "denied", source,
+                                 f"Reboot/shutdown: param1 {p[0]:g}: only 2 (shut down) served")
+            if state.armed:   # as ArduPilot: never while armed
+                return self._ack(link, cmd.command, "denied", source,
+                                 "Shutdown refused: vehicle armed (disarm first)")
+            if self.shutdown_at is None:
+                self.shutdown_at = t_s
+                for name in self.codecs:
+                    self.say(name, "info", "Shutting down")
+            return self._ack(link, cmd.command, "accepted", source)
         if cmd.command == CMD_SET_MESSAGE_INTERVAL:
             name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
             if name is None or not math.isfinite(p[1]) or (p[1] != -1 and p[1] < 0):

@@ -117,10 +117,7 @@ class RouterProcess:
                     break
             with lock:
                 self.report_progress()
-            datagrams = self.clock.recv_from(0.1 if done.is_set() else 0.5)
-            if datagrams and done.is_set():
-                quiet_since = time.monotonic()
-            for datagram, address in datagrams:
+            for datagram, address in self.clock.recv_from(0.1 if done.is_set() else 0.5):
                 try:
                     mark = decode_mark(datagram)
                 except DecodeError as exc:
@@ -134,6 +131,8 @@ class RouterProcess:
                     continue
                 with lock:
                     send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count, mark.arrived))
+                if done.is_set():   # a vehicle's READY after the end: it may have lost END
+                    quiet_since = time.monotonic()
             if self.link.handler_error is not None:
                 raise self.link.handler_error
             if not done.is_set() and time.monotonic() - progress[0] > STALL_S:

@@ -295,7 +295,7 @@ def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
     assert code == 0
     lock = json.loads((tmp_path / "lock" / "metrics.json").read_text())
     assert sent[0] > 0 and sum(lock["clock_rejected"].values()) > 0
-    assert set(lock["clock_rejected"]) <= {"malformed", "not_a_vehicle_ready",
+    assert set(lock["clock_rejected"]) <= {"malformed", "not_a_vehicle_ready", "arrived",
                                            "not_for_this_vehicle", "wrong_address"}
     assert lock["clock_rejected"]["wrong_address"] > 0   # marks count only from their peer
     _run(tmp_path / "inproc", "inprocess", "--duration", "20")
@@ -454,3 +454,138 @@ def test_a_killed_harness_leaves_rows_cpf_collect_merges(tmp_path, capsys):
     capsys.readouterr()
     assert main(["collect", str(out)]) == 2 and "nothing to collect" in capsys.readouterr().err
     assert main(["collect", str(tmp_path)]) == 2      # not a run directory
+
+
+# ---- runs until every target reaches the end of the path (docs/design.md section 5) ----
+
+LINE_LENGTH_M = 30.0
+
+
+def _line(tmp_path: Path, base: str = "strategy2-event.toml", cap_s: float = 60.0) -> Path:
+    """A 1-leg, 30 m line path, no run.duration_s: the run ends at the path's end."""
+    path = tmp_path / f"line-{base}"
+    path.write_text(f'base = "{PAPER / base}"\n[run]\nname = "line-end"\nmax_duration_s = {cap_s}\n'
+                    f'[path]\ntype = "line"\nleg_length_m = {LINE_LENGTH_M}\n')
+    return path
+
+
+def _gamma_after_step(csv_path: Path) -> dict[int, list[float]]:
+    """Per vehicle, gamma after each tick's step, gamma(t_k+1) (a row shows gamma(t_k)):
+    the Strategy II update autopilot/node.py makes, gamma + dt * gamma_dot, from the row."""
+    import csv
+    out: dict[int, list[float]] = {}
+    with csv_path.open() as f:
+        for row in csv.DictReader(f):
+            out.setdefault(int(row["vehicle"]), []).append(
+                float(row["gamma"]) + 0.1 * float(row["gamma_dot"]))
+    return out
+
+
+def _path_end_run(tmp_path, scenario, mode, *extra):
+    out = tmp_path / mode
+    assert main(["run", str(scenario), "--mode", mode, "--out", str(out), "--quiet",
+                 "--port-base", "auto", "--no-plots", *extra]) == 0
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize("base, lookahead", [("strategy2-event.toml", 0),
+                                             ("strategy2-delay-taumax.toml", 5)])
+def test_a_run_until_the_path_end_stops_at_the_last_arrival_plus_the_lookahead(
+        tmp_path, base, lookahead):
+    """In-process and lockstep record the same ticks 0..K, K = K0 + L, byte for byte."""
+    scenario = _line(tmp_path, base)
+    (inproc, m_in), (lock, m_lock) = (_path_end_run(tmp_path, scenario, m) for m in
+                                      ("inprocess", "lockstep"))
+    for f in ("timeseries.csv", "router.jsonl", "estimates.csv"):
+        assert (lock / f).read_bytes() == (inproc / f).read_bytes(), f
+    assert m_lock["end"] == m_in["end"] and m_lock["status"] == "completed"
+    end = m_in["end"]
+    gam = _gamma_after_step(inproc / "timeseries.csv")
+    arrival = {i: next(k for k, g in enumerate(gs) if g >= LINE_LENGTH_M) for i, gs in gam.items()}
+    k0 = max(arrival.values())
+    # every target past the end after tick K0, one not after tick K0 - 1
+    assert all(gs[k0] >= LINE_LENGTH_M for gs in gam.values())
+    assert any(gs[k0 - 1] < LINE_LENGTH_M for gs in gam.values())
+    assert end["reason"] == "path_end" and end["not_arrived"] == []
+    assert end["last_tick"] == k0 + lookahead and {len(gs) for gs in gam.values()} == {k0 + lookahead + 1}
+    assert end["t_s"] == pytest.approx((k0 + lookahead + 1) * 0.1) == m_lock["sim_time_s"]
+    assert end["arrivals_s"] == {str(i): pytest.approx((k + 1) * 0.1) for i, k in arrival.items()}
+    assert end["t_s"] < 60.0 - 1.0          # well before its cap
+    for i in (1, 2, 3):   # the autopilot disarmed its vehicle and shut it down
+        assert "disarmed and shut down" in (lock / "logs" / f"autopilot-{i}.log").read_text()
+        assert "shutdown at" in (lock / "logs" / f"plant-{i}.log").read_text()
+
+
+def test_a_run_that_cannot_finish_stops_at_its_cap_and_warns(tmp_path, capsys):
+    """A current of 3 m/s against the path: no target gets there; completed, warned."""
+    scenario = _line(tmp_path, cap_s=8.0)
+    for mode in ("inprocess", "lockstep"):
+        out, m = _path_end_run(tmp_path, scenario, mode, "--set", "environment.current_mps=[-3.0, 0.0]")
+        assert m["status"] == "completed" and m["end"]["reason"] == "cap"
+        assert m["end"]["not_arrived"] == [1, 2, 3] and m["end"]["arrivals_s"] == {}
+        assert m["sim_time_s"] == pytest.approx(8.0) and m["end"]["last_tick"] == 79
+        err = capsys.readouterr().err
+        assert "warning: the run stopped at its cap, run.max_duration_s = 8 s" in err
+        assert "vehicles [1, 2, 3] did not reach the end of the path" in err
+    assert (tmp_path / "inprocess" / "timeseries.csv").read_bytes() == \
+        (tmp_path / "lockstep" / "timeseries.csv").read_bytes()
+
+
+def test_forged_arrival_and_end_marks_are_dropped_and_change_nothing(tmp_path):
+    """A READY saying 'arrived at tick 0' from a stranger, END marks to the autopilots
+    from a non-router address: dropped as wrong_address; the run ends as in-process."""
+    import socket
+    import threading
+
+    from comms.lockstep_clock import END, READY, ClockMark, encode_mark
+    scenario = _line(tmp_path)
+    base = free_port_base([1, 2, 3])
+    forged_ready = [encode_mark(ClockMark(READY, i, k, 0, 1)) for i in (1, 2, 3) for k in (1, 5)]
+    forged_end = [encode_mark(ClockMark(END, i, k, 0)) for i in (1, 2, 3) for k in (3, 50)]
+    stop, sent = threading.Event(), [0]
+
+    def spray():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            while not stop.wait(0.005):
+                for d in forged_ready:
+                    sock.sendto(d, ("127.0.0.1", base + 1))
+                for i in (1, 2, 3):
+                    for d in forged_end:
+                        sock.sendto(d, ("127.0.0.1", base + 10 * i + 2))
+                sent[0] += 1
+        finally:
+            sock.close()
+
+    t = threading.Thread(target=spray, daemon=True)
+    t.start()
+    try:
+        out = tmp_path / "lock"
+        code = main(["run", str(scenario), "--out", str(out), "--quiet", "--port-base", str(base),
+                     "--no-plots"])
+    finally:
+        stop.set()
+        t.join(timeout=5)
+    assert code == 0
+    lock = json.loads((out / "metrics.json").read_text())
+    assert sent[0] > 0 and lock["clock_rejected"].get("wrong_address", 0) > 0
+    inproc, m_in = _path_end_run(tmp_path, scenario, "inprocess")
+    assert lock["end"] == m_in["end"] and lock["end"]["reason"] == "path_end"
+    assert (out / "timeseries.csv").read_bytes() == (inproc / "timeseries.csv").read_bytes()
+
+
+def test_a_realtime_run_until_the_path_end_ends_cleanly(tmp_path):
+    """Strategy I on a 6 m line: the targets get there in ~5 s; the router's STOP ends
+    every autopilot, each shuts its plant down."""
+    scenario = _line(tmp_path, cap_s=30.0)
+    t0 = time.monotonic()
+    out, m = _path_end_run(tmp_path, scenario, "realtime", "--set", "outer_loop.strategy=1",
+                           "--set", "path.leg_length_m=6")
+    assert time.monotonic() - t0 < 25.0    # it did not run to its cap
+    assert m["status"] == "completed" and m["end"]["reason"] == "path_end"
+    assert m["end"]["not_arrived"] == [] and 3.0 < m["end"]["t_s"] < 10.0
+    assert m["sim_time_s"] >= m["end"]["t_s"] - 0.15
+    assert "every target has reached the end" in (out / "logs" / "router.log").read_text()
+    for i in (1, 2, 3):
+        log = (out / "logs" / f"autopilot-{i}.log").read_text()
+        assert "the router ends the run" in log and "disarmed and shut down" in log

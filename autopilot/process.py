@@ -337,7 +337,11 @@ class AutopilotProcess:
         self.port.receiver.keep = companion.KEEP   # acks and texts are kept again
         up = companion.BringUp(self, self.port.codec, SHUTDOWN_S)
         up.command("disarming", CMD_ARM_DISARM, 0.0)
-        up.command("shutdown", CMD_SHUTDOWN, 2.0)
+        try:
+            up.command("shutdown", CMD_SHUTDOWN, 2.0)
+        except Stalled as exc:   # its ACK may be lost with the vehicle gone: the harness
+            print(f"autopilot {self.vid}: warning: {exc}", flush=True)   # sees the plant end
+            return
         print(f"autopilot {self.vid}: end of the path: vehicle disarmed and shut down", flush=True)
 
     def run_realtime(self) -> dict:

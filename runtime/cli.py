@@ -18,6 +18,7 @@ examples:
   cpf run configs/paper/strategy2-event.toml
   cpf run configs/paper/strategy1-event.toml --seed 2 --out runs/s1-seed2
   cpf run configs/paper/strategy2-event.toml --duration 60 --set coordination.epsilon2_m=0.5
+  cpf run configs/paper/strategy2-event.toml --set run.max_duration_s=700   # until the path end
   cpf overlay runs/strategy1-event-seed1 runs/strategy2-event-seed1 --out s1-vs-s2.png
 """
 
@@ -60,9 +61,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     run = sub.add_parser(
         "run", help="run a scenario and write its run directory",
-        description="Run a scenario file and write a run directory: metrics.json, "
-                    "timeseries.csv, scenario.resolved.toml and plots/ (the paper's "
-                    "Figs. 3-5). Nothing is written if the scenario is invalid.",
+        description="Run a scenario file and write a run directory: metrics.json,\n"
+                    "timeseries.csv, scenario.resolved.toml and plots/ (the paper's Figs. 3-5).\n"
+                    "Nothing is written if the scenario is invalid.\n\n"
+                    "How a run ends: after run.duration_s (or --duration) if it is given;\n"
+                    "otherwise once every vehicle's virtual target has reached the end of the\n"
+                    "path (gamma >= the centre path's length; plus the router's lookahead in\n"
+                    "ticks), at most run.max_duration_s (default: twice the path at\n"
+                    "path.speed_mps), with a warning naming the vehicles that did not get there.\n"
+                    "metrics.json 'end' says which: reason duration, path_end or cap.",
         epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("scenario", type=Path, help="scenario TOML file (see configs/paper/)")
     run.add_argument("--mode", choices=["lockstep", "realtime", "inprocess"], default="lockstep",
@@ -80,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="replace --out if it exists and is not empty")
     run.add_argument("--seed", type=int, default=None, help="override run.seed")
     run.add_argument("--duration", type=float, default=None, metavar="S",
-                     help="override run.duration_s [s]")
+                     help="a fixed duration [s]: overrides run.duration_s, and replaces a "
+                          "run until the path end (run.max_duration_s)")
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE",
                      help="override any scenario key, e.g. --set outer_loop.k_x_mps=0.4 "

@@ -64,6 +64,7 @@ class PlantProcess:
         self.fc = flight_controller(loaded, vehicle_id)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
         self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
+        self.until_path_end = scn.until_path_end
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
         vtype = scn.mavlink.vehicle_type
@@ -338,7 +339,20 @@ class PlantProcess:
                 self.publish((step + 1) // spt)
             loop.wait()
         wall = time.monotonic() - loop.t0
-        return dict(loop.stats(), wall_s=wall, sim_s=max(self.node.t_us, 1) * 1e-6)
+        stats = dict(loop.stats(), wall_s=wall, sim_s=max(self.node.t_us, 1) * 1e-6)
+        if self.until_path_end and self.server.shutdown_at is None:
+            self._await_shutdown()   # the cap: the autopilot disarms and shuts it down
+        return stats
+
+    def _await_shutdown(self) -> None:
+        """Real time, a run until the path end that reached its cap: time stops, the
+        links are served until the autopilot's shutdown (at most STALL_S)."""
+        t0 = time.monotonic()
+        while not self.shut_down():
+            if time.monotonic() - t0 > STALL_S:
+                raise Stalled(f"plant {self.vid}: no shutdown from the autopilot in {STALL_S:.0f} s")
+            self.poll_gcs(throttled=True)
+            self.serve(self.links["companion"], RESEND_S)
 
     def _first_setpoint(self) -> None:
         """Real time starts when the autopilot sends its first setpoint (after arming

@@ -589,3 +589,15 @@ def test_a_realtime_run_until_the_path_end_ends_cleanly(tmp_path):
     for i in (1, 2, 3):
         log = (out / "logs" / f"autopilot-{i}.log").read_text()
         assert "the router ends the run" in log and "disarmed and shut down" in log
+
+
+def test_a_realtime_run_that_cannot_finish_ends_at_its_cap(tmp_path, capsys):
+    """A 3 s cap on the wall clock: every autopilot stops at the cap, shuts its plant
+    down (which waits for it), completed with the warning."""
+    scenario = _line(tmp_path, cap_s=3.0)
+    out, m = _path_end_run(tmp_path, scenario, "realtime")
+    assert m["status"] == "completed" and m["end"]["reason"] == "cap"
+    assert m["end"]["not_arrived"] == [1, 2, 3] and m["sim_time_s"] == pytest.approx(3.0, abs=0.11)
+    assert "warning: the run stopped at its cap" in capsys.readouterr().err
+    for i in (1, 2, 3):
+        assert "disarmed and shut down" in (out / "logs" / f"autopilot-{i}.log").read_text()

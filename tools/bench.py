@@ -53,7 +53,8 @@ SCENARIO = ROOT / "configs" / "paper" / "strategy2-event.toml"
 def bare_loop(loaded) -> dict:
     scn = loaded.scenario
     dt = 1.0 / scn.run.plant_rate_hz
-    steps = round(scn.run.duration_s * scn.run.plant_rate_hz)
+    # the planned ticks: a fixed duration's, or a run until the path end's cap
+    steps = scn.run_ticks() * round(scn.run.plant_rate_hz / scn.run.control_rate_hz)
     current = tuple(scn.environment.current_mps)
     states = [(v.initial.x_m, v.initial.y_m, 0.0, 0.0, 0.0, 0.0) for v in scn.vehicles]
     params = [loaded.models[v.id] for v in scn.vehicles]
@@ -63,11 +64,12 @@ def bare_loop(loaded) -> dict:
             s = states[k]
             tau = (1500.0 * (1.25 - s[3]), 0.0)  # trivial control law
             states[k] = rk4_step(s, tau, current, params[k], dt)
-    return {"wall_s": time.perf_counter() - t0}
+    return {"wall_s": time.perf_counter() - t0, "sim_s": steps * dt}
 
 
 def inprocess(loaded) -> dict:
-    return {"wall_s": simulate(loaded).wall_time_s}
+    result = simulate(loaded)   # sim_s: the actual end (a run until the path end may stop early)
+    return {"wall_s": result.wall_time_s, "sim_s": result.sim_time_s}
 
 
 def processes(loaded, mode: str, overrides, scenario: Path = SCENARIO) -> dict:
@@ -81,7 +83,8 @@ def processes(loaded, mode: str, overrides, scenario: Path = SCENARIO) -> dict:
         result = simulate_processes(loaded, mode, tmp, tmp / "scenario.resolved.toml")
     keep = ("loop_cpu_us_per_tick", "autopilot_time_split_s", "deadline_misses",
             "loop_jitter_p99_ms", "pace", "delivery_lateness_p99_ms")
-    return {"wall_s": result.wall_time_s, **{k: result.extra[k] for k in keep if k in result.extra}}
+    return {"wall_s": result.wall_time_s, "sim_s": result.sim_time_s,
+            **{k: result.extra[k] for k in keep if k in result.extra}}
 
 
 def fleet_axis(sizes, modes, topology: str, overrides, repeat: int) -> dict:
@@ -94,11 +97,11 @@ def fleet_axis(sizes, modes, topology: str, overrides, repeat: int) -> dict:
             with path.open("wb") as f:
                 tomli_w.dump(fleet_scenario(n, topology), f)
             loaded = load_scenario(path, overrides)
-            sim_s = loaded.scenario.run.duration_s
             runners = {"bare": lambda: bare_loop(loaded), "inprocess": lambda: inprocess(loaded),
                        "lockstep": lambda: processes(loaded, "lockstep", overrides, path)}
             for mode in modes:
                 r = best_of(runners[mode], repeat)
+                sim_s = r["sim_s"]
                 r = {"wall_s": r["wall_s"], "speed_x_realtime": sim_s / r["wall_s"],
                      "vehicle_s_per_s": n * sim_s / r["wall_s"]}
                 out.setdefault(mode, {})[n] = r
@@ -200,13 +203,12 @@ def main(argv=None) -> int:
         ap.error(f"--modes: unknown {', '.join(sorted(unknown))} (bare, inprocess, lockstep, none)")
     overrides = [] if args.duration is None else [f"run.duration_s={args.duration!r}"]
     loaded = load_scenario(SCENARIO, overrides)
-    sim_s = loaded.scenario.run.duration_s
     runners = {"bare": lambda: bare_loop(loaded), "inprocess": lambda: inprocess(loaded),
                "lockstep": lambda: processes(loaded, "lockstep", overrides)}
     results = {}
     for name in modes:
         r = best_of(runners[name], args.repeat)
-        r["speed_x_realtime"] = sim_s / r["wall_s"]
+        r["speed_x_realtime"] = r["sim_s"] / r["wall_s"]
         results[name] = r
         print(f"{name:10s} {r['wall_s']:8.3f} s wall  {r['speed_x_realtime']:8.0f}x real time")
     if "bare" in results and "inprocess" in results:

@@ -192,7 +192,9 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         ap.error(str(exc))
     n, hz = len(scn.vehicles), scn.run.control_rate_hz
-    n_ticks = round(scn.run.duration_s * hz)
+    # the planned ticks; a run until the path end may stop earlier (the periodic
+    # baselines' rates then match the budgets only roughly)
+    n_ticks = scn.run_ticks()
     t0 = time.perf_counter()
     runs = run_all(event_specs(estimators, eps2, seeds, base, args.scenario), args.jobs)
     budgets = {eps: sum(r["broadcasts_total"] for r in runs
@@ -201,7 +203,8 @@ def main(argv=None) -> int:
     rates = {eps: hz / period_ticks(b, n, n_ticks) for eps, b in budgets.items()}
     runs += run_all(periodic_specs(rates, estimators[0], seeds, base, args.scenario), args.jobs)
     rows = mean_rows(runs, budgets, rates)
-    dur = f"{scn.run.duration_s:g} s"
+    dur = f"{scn.run.duration_s:g} s" if not scn.until_path_end else \
+        f"until the path end (at most {scn.max_duration_s():g} s)"
     seeds_text = f"seed{'s' if len(seeds) > 1 else ''} {args.seeds}"
     title = (f"Sec. 4.2 trade-off: smaller epsilon^2, more messages, tighter coordination\n"
              f"({scn.run.name}, Strategy {scn.outer_loop.strategy}, {n} vehicles, "

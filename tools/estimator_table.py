@@ -110,8 +110,9 @@ def fleet_file(tmp: Path, n: int, topology: str, gentle: bool) -> Path:
         data = fleet_scenario(n, topology, turn_radius_m=radius)
         length = 3 * 150.0 + 2 * math.pi * radius   # the paper's legs and two turns
         data["run"]["duration_s"] = round(length / 1.25 + 20.0)
-    else:
+    else:   # the length the table was made with (a fleet file runs until the path end)
         data = fleet_scenario(n, topology)
+        data["run"]["duration_s"] = 520.0
     path = tmp / f"fleet{n}-{topology}{'-gentle' if gentle else ''}.toml"
     with path.open("wb") as f:
         tomli_w.dump(data, f)

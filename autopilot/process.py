@@ -37,7 +37,7 @@ from runtime.config import LoadedScenario
 from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
                                router_clock_address, router_endpoint)
 from runtime.node_io import RowLog, Stalled, cpu_times
-from runtime.process import Stopped, mark_ready
+from runtime.process import Stopped, mark_ready, settle_heap
 from runtime.signals import Measurement, Setpoint
 
 RESEND_S = 0.05        # re-send the last setpoint after this much silence from the plant
@@ -354,7 +354,9 @@ class AutopilotProcess:
             self.measurements.clear()
             self.drain_bus(0.0)
             now = time.monotonic()
-            if t_last is not None:
+            # tick 0 runs on measurement 0, which the plant repeats until the first
+            # setpoint starts its clock: the interval from it is start-up, not jitter
+            if t_last is not None and last_k >= 1:
                 intervals.append(now - t_last)
             else:
                 t_first = now
@@ -397,6 +399,7 @@ def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
     try:
         if not proc.bus.wait_connected(CONNECT_S):
             raise Stalled(f"autopilot {vehicle_id}: router not reachable in {CONNECT_S:.0f} s")
+        settle_heap()
         mark_ready(run_dir, f"autopilot-{vehicle_id}")
         proc.bring_up()
         if proc.stock is not None:

@@ -27,7 +27,7 @@ from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_clock_address, router_clock_address, router_endpoint
 from runtime.node_io import Stalled, cpu_times
 from comms.zenoh_auth import credentials_dir, router_auth
-from runtime.process import Stopped, mark_ready
+from runtime.process import Stopped, mark_ready, settle_heap
 from runtime.run_end import RunEnd
 
 STALL_S = 30.0
@@ -261,6 +261,7 @@ class RouterProcess:
 def main(loaded: LoadedScenario, mode: str, run_dir) -> int:
     proc = RouterProcess(loaded, run_dir, mode)
     try:
+        settle_heap()
         mark_ready(run_dir, "router")
         proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish()

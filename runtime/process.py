@@ -6,6 +6,7 @@ loop also gives up after a bounded time without progress.
 from __future__ import annotations
 
 import ctypes
+import gc
 import os
 import signal
 import sys
@@ -48,6 +49,16 @@ def die_with_parent() -> None:
         return
     if os.getppid() == 1:  # the parent died before prctl took effect
         raise Stopped("parent exited")
+
+
+def settle_heap() -> None:
+    """Call once set-up is done: what it built (modules, the scenario, the node objects)
+    lives as long as the process, so move it out of the cyclic garbage collector's
+    generations (``gc.freeze``, O(1)). A full collection in the loop then walks only
+    what the loop made instead of ~10^5 long-lived objects (a 15-25 ms pause, measured
+    in a plant: a missed real-time deadline). No ``gc.collect()`` first: in a forked
+    node it would write to every object inherited from the harness (copy-on-write)."""
+    gc.freeze()
 
 
 def mark_ready(run_dir: Path | None, name: str) -> None:

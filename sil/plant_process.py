@@ -38,7 +38,7 @@ from runtime.clock import FixedRateLoop
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
 from runtime.node_io import RowLog, Stalled, cpu_times
-from runtime.process import Stopped, mark_ready
+from runtime.process import Stopped, mark_ready, settle_heap
 from runtime.signals import Setpoint
 from sil.ardupilot_face import TIMEOUT_TEXT, ArdupilotFace
 from sil.build import flight_controller, plant_node
@@ -393,6 +393,7 @@ class PlantProcess:
 def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
     proc = PlantProcess(loaded, vehicle_id, run_dir, mode)
     try:
+        settle_heap()
         mark_ready(run_dir, f"plant-{vehicle_id}")
         loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
         proc.finish(loop_stats)

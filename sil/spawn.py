@@ -31,10 +31,14 @@ NODE_MODULES = ("sil.plant_process", "autopilot.process", "comms.router_process"
 
 
 def preload() -> None:
-    """Import what the nodes run (once, in the harness, before forking)."""
+    """Import what the nodes run (once, in the harness, before forking), then freeze
+    the harness's objects out of the garbage collector's reach: a collection in a
+    child would otherwise write to every inherited object and copy its page."""
+    import gc
     import importlib
     for name in NODE_MODULES:
         importlib.import_module(name)
+    gc.freeze()
 
 
 def can_fork() -> bool:

@@ -37,7 +37,7 @@ from runtime.config import LoadedScenario
 from runtime.endpoints import (autopilot_address, autopilot_clock_address, plant_address,
                                router_clock_address, router_endpoint)
 from runtime.node_io import RowLog, Stalled, cpu_times
-from runtime.process import Stopped, mark_ready, settle_heap
+from runtime.process import Stopped, mark_ready, raise_priority, settle_heap
 from runtime.signals import Measurement, Setpoint
 
 RESEND_S = 0.05        # re-send the last setpoint after this much silence from the plant
@@ -55,6 +55,7 @@ class AutopilotProcess:
         self.node = autopilot_node(loaded, vehicle_id)
         self.dt_us = self.node.cfg.dt_us
         self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
+        self.realtime_priority = scn.run.realtime_priority
         self.until_path_end = scn.until_path_end
         self.path_length = scn.path_length_m()
         self.arrival: int | None = None   # the tick whose step took the target to the end
@@ -345,6 +346,7 @@ class AutopilotProcess:
         print(f"autopilot {self.vid}: end of the path: vehicle disarmed and shut down", flush=True)
 
     def run_realtime(self) -> dict:
+        scheduling = raise_priority(self.realtime_priority, f"autopilot {self.vid}")
         intervals, last_k, t_last, t_first = [], -1, None, time.monotonic()
         while last_k < self.n_ticks - 1 and not self.stop_requested:
             self.wait("measurement from the plant", lambda: any(t > last_k for t in self.measurements),
@@ -371,7 +373,7 @@ class AutopilotProcess:
         return {"wall_s": time.monotonic() - t_first,
                 "loop_jitter_p99_ms": 1e3 * jitter[min(len(jitter) - 1, int(0.99 * len(jitter)))],
                 "deadline_misses": sum(1 for x in intervals if x > 2 * period),
-                "ticks": len(intervals) + 1}
+                "ticks": len(intervals) + 1, "scheduling": scheduling}
 
     def finish(self, loop_stats: dict | None) -> None:
         stats = {"broadcasts": self.node.broadcasts, "counts": self.counts,

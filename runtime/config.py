@@ -41,6 +41,10 @@ class RunCfg(Section):
     # real time: a vehicle the router has not heard for this long is lost (its neighbours
     # are told and coordinate without it; the run ends when the others finish)
     vehicle_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+    # real time: SCHED_FIFO priority of the plants' and autopilots' loops (0: normal
+    # scheduling), as autopilots on Linux run theirs; refused by the OS (no CAP_SYS_NICE,
+    # RLIMIT_RTPRIO 0), a node says so and runs at normal priority
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 10
 
     @model_validator(mode="after")
     def _rates(self):

@@ -61,6 +61,24 @@ def settle_heap() -> None:
     gc.freeze()
 
 
+def raise_priority(priority: int, name: str) -> str:
+    """Real time: run this thread, and the threads it starts from now on, under
+    SCHED_FIFO at ``priority`` (1-99; 0 leaves normal scheduling), so a wake-up for the
+    next tick preempts any ordinary process (the loops block between ticks, and the
+    kernel keeps 5 % of each second for others: sched_rt_runtime_us). Refused (an
+    unprivileged user), the process says so and goes on. Returns what it got, for the
+    node's statistics: "SCHED_FIFO <p>", "normal" or "normal (SCHED_FIFO <p> refused)"."""
+    if priority <= 0:
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:   # PermissionError: no CAP_SYS_NICE / rtprio
+        print(f"{name}: real-time priority {priority} refused ({exc}); running at normal "
+              "priority (run.realtime_priority = 0 silences this)", file=sys.stderr, flush=True)
+        return f"normal (SCHED_FIFO {priority} refused)"
+    return f"SCHED_FIFO {priority}"
+
+
 def mark_ready(run_dir: Path | None, name: str) -> None:
     """Create ``<run_dir>/ready/<name>`` (the harness waits for these)."""
     if run_dir is None:

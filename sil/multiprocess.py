@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,9 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
         plant_loops = [stats[f"plant-{i}"]["loop"] for i in ids]
         extra["pace"] = max(l["wall_s"] / l["sim_s"] for l in plant_loops)
         extra["delivery_lateness_p99_ms"] = router["delivery_lateness_p99_ms"]
+        # how the loops were scheduled (run.realtime_priority): {"SCHED_FIFO 10": 6}
+        extra["realtime_scheduling"] = dict(Counter(
+            (l or {}).get("scheduling", "normal") for l in loops))
     extra.update(vehicle_records(stats, ids))
     counts = {k: router[k] for k in ("messages_submitted", "messages_delivered",
                                      "messages_dropped", "messages_in_flight")}

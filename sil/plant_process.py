@@ -38,7 +38,7 @@ from runtime.clock import FixedRateLoop
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
 from runtime.node_io import RowLog, Stalled, cpu_times
-from runtime.process import Stopped, mark_ready, settle_heap
+from runtime.process import Stopped, mark_ready, raise_priority, settle_heap
 from runtime.signals import Setpoint
 from sil.ardupilot_face import TIMEOUT_TEXT, ArdupilotFace
 from sil.build import flight_controller, plant_node
@@ -64,6 +64,7 @@ class PlantProcess:
         self.fc = flight_controller(loaded, vehicle_id)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
         self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
+        self.realtime_priority = scn.run.realtime_priority
         self.until_path_end = scn.until_path_end
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
@@ -319,6 +320,7 @@ class PlantProcess:
 
     def run_realtime(self) -> dict:
         spt = self.node.steps_per_tick
+        scheduling = raise_priority(self.realtime_priority, f"plant {self.vid}")
         loop = FixedRateLoop(self.node.dt)
         self.publish(0)
         self._first_setpoint()
@@ -339,7 +341,8 @@ class PlantProcess:
                 self.publish((step + 1) // spt)
             loop.wait()
         wall = time.monotonic() - loop.t0
-        stats = dict(loop.stats(), wall_s=wall, sim_s=max(self.node.t_us, 1) * 1e-6)
+        stats = dict(loop.stats(), wall_s=wall, sim_s=max(self.node.t_us, 1) * 1e-6,
+                     scheduling=scheduling)
         if self.until_path_end and self.server.shutdown_at is None:
             self._await_shutdown()   # the cap: the autopilot disarms and shuts it down
         return stats

@@ -311,6 +311,9 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     assert m["mode"] == "realtime" and m["processes"] == 7
     assert {"deadline_misses", "loop_jitter_p99_ms", "pace"} <= set(m)
     assert m["sim_time_s"] == pytest.approx(3.0, abs=0.11)
+    # run.realtime_priority = 10: each plant and autopilot loop says what it got
+    assert sum(m["realtime_scheduling"].values()) == 6
+    assert set(m["realtime_scheduling"]) <= {"SCHED_FIFO 10", "normal (SCHED_FIFO 10 refused)"}
 
 
 def test_a_taken_port_is_reported_not_stolen(tmp_path, capsys):

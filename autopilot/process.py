@@ -284,10 +284,12 @@ class AutopilotProcess:
         return got
 
     def run_lockstep(self) -> dict:
-        """Ticks in lockstep; returns where the wall time went (waits vs own work)."""
+        """Ticks in lockstep; returns where the wall time went (waits vs own work).
+        ``wall_s`` counts from RELEASE(0): the wait before it (``start_barrier_s``) is
+        the fleet's start-up, every vehicle's bring-up and Zenoh fence."""
         now = time.perf_counter
         cpu0 = cpu_times()
-        t0 = now()
+        t0 = t_start = now()
         waits = {"release_s": 0.0, "measurement_s": 0.0, "compute_s": 0.0}
         self.fence()
         self.ready(0)
@@ -300,6 +302,8 @@ class AutopilotProcess:
             self.wait(f"the gamma messages released for tick {k}", lambda: self.released(k),
                       lambda: self.drain_bus(RESEND_READY_S))
             b = now()
+            if k == 0:
+                t_start = a = b
             self.wait(f"measurement {k} from the plant", lambda: k in self.measurements,
                       self.resend_or_poll)
             c = now()
@@ -307,14 +311,15 @@ class AutopilotProcess:
             waits["release_s"] += b - a
             waits["measurement_s"] += c - b
             waits["compute_s"] += now() - c
-        wall = now() - t0
+        wall = now() - t_start
         cpu1 = cpu_times()
         if self.until_path_end:
             self.shut_down_plant()
         else:
             self.finish_plant()
-        return {"wall_s": wall, "loop_cpu_s": cpu1["user_s"] + cpu1["sys_s"] - cpu0["user_s"]
-                - cpu0["sys_s"], **{k: round(v, 4) for k, v in waits.items()}}
+        return {"wall_s": wall, "start_barrier_s": round(t_start - t0, 4),
+                "loop_cpu_s": cpu1["user_s"] + cpu1["sys_s"] - cpu0["user_s"] - cpu0["sys_s"],
+                **{k: round(v, 4) for k, v in waits.items()}}
 
     def finish_plant(self) -> None:
         """Wait for the final measurement, then send the end-of-run mark (tick n)."""

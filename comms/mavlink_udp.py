@@ -148,27 +148,31 @@ class UdpEndpoint:
 
     def recv_from(self, timeout_s: float) -> list[tuple[bytes, tuple[str, int]]]:
         """``recv`` with each datagram's source address."""
-        out = self._drain()
-        if not out and timeout_s > 0:
-            if self._poll.poll(math.ceil(timeout_s * 1000.0)):  # [s] -> [ms], rounded up
-                out = self._drain()
-        return out
+        # poll first, and before each further read: an empty socket read raises
+        # BlockingIOError, whose construction (strerror text) costs several times a
+        # poll(0) syscall, and a lockstep tick reads its sockets a few times
+        if not self._poll.poll(math.ceil(timeout_s * 1000.0) if timeout_s > 0 else 0):
+            return []   # [s] -> [ms], rounded up
+        return self._drain()
 
     def _drain(self) -> list[tuple[bytes, tuple[str, int]]]:
         out: list[tuple[bytes, tuple[str, int]]] = []
-        while len(out) < self.max_batch:
+        sock, poll = self._sock, self._poll.poll
+        while True:   # the caller's poll said readable
             try:
-                data, addr = self._sock.recvfrom(_MAX_DATAGRAM, socket.MSG_DONTWAIT)
+                data, addr = sock.recvfrom(_MAX_DATAGRAM, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 break
-            except ConnectionRefusedError:
+            except ConnectionRefusedError:   # an ICMP error, reported as readable
                 self.counters["refused"] += 1
-                continue
-            out.append((data, addr))
-            if self._learn_peer:
-                self.peer = addr
-            if self.tap is not None:
-                self.tap.write(self.tap_clock(), data)  # type: ignore[misc]
+            else:
+                out.append((data, addr))
+                if self._learn_peer:
+                    self.peer = addr
+                if self.tap is not None:
+                    self.tap.write(self.tap_clock(), data)  # type: ignore[misc]
+            if len(out) >= self.max_batch or not poll(0):
+                break
         self.counters["received"] += len(out)
         return out
 

@@ -297,22 +297,26 @@ _WAKE = object()  # put in a link's queue by close() to wake a blocked receive()
 
 
 def _drain(q: queue.SimpleQueue, timeout_s: float, wait: bool) -> list:
+    # ``empty()`` before each get: this thread is the only consumer, so a non-empty
+    # queue gives an item without the cost of raising queue.Empty on every call
     out = []
-    if wait:
+    if wait and q.empty():
+        if timeout_s <= 0:
+            return out
         try:
-            first = q.get(timeout=min(timeout_s, threading.TIMEOUT_MAX)) \
-                if timeout_s > 0 else q.get_nowait()
+            first = q.get(timeout=min(timeout_s, threading.TIMEOUT_MAX))
         except queue.Empty:
             return out
         if first is not _WAKE:
             out.append(first)
-    while True:
+    while not q.empty():
         try:
             item = q.get_nowait()
         except queue.Empty:
-            return out
+            break
         if item is not _WAKE:
             out.append(item)
+    return out
 
 
 def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

@@ -119,7 +119,8 @@ class InitialCfg(Section):
 
 
 class VehicleCfg(Section):
-    id: Annotated[int, Field(ge=1, le=255)]  # = MAVLink system id
+    # = MAVLink system id; 255 is the ground station's (sil/plant_links.py GCS_SYSTEM)
+    id: Annotated[int, Field(ge=1, le=254)]
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0
     initial: InitialCfg
@@ -217,7 +218,8 @@ class EndpointsCfg(Section):
 class Scenario(Section):
     run: RunCfg = RunCfg()
     path: PathCfg = PathCfg()
-    vehicles: Annotated[list[VehicleCfg], Field(min_length=2, max_length=64)]
+    # one MAVLink system id (1-254) per vehicle: up to 254 vehicles
+    vehicles: Annotated[list[VehicleCfg], Field(min_length=2, max_length=254)]
     topology: TopologyCfg
     outer_loop: OuterLoopCfg = OuterLoopCfg()
     inner_loop: InnerLoopCfg = InnerLoopCfg()

@@ -32,7 +32,7 @@ def test_topologies_are_connected_and_sized():
 
 def test_hostile_fleet_size_is_refused(tmp_path, capsys):
     assert main(["--vehicles", "300", "--out", str(tmp_path / "x.toml")]) == 2
-    assert "2..250" in capsys.readouterr().err and not (tmp_path / "x.toml").exists()
+    assert "2..254" in capsys.readouterr().err and not (tmp_path / "x.toml").exists()
 
 
 def test_turn_radius_option_and_hostile_radius(tmp_path, capsys):
@@ -43,3 +43,23 @@ def test_turn_radius_option_and_hostile_radius(tmp_path, capsys):
     for bad in ("-5", "0", "nan"):
         assert main(["--vehicles", "5", "--turn-radius", bad, "--out", str(tmp_path / "x.toml")]) == 2
     assert "--turn-radius" in capsys.readouterr().err and not (tmp_path / "x.toml").exists()
+
+
+def test_a_fleet_of_254_vehicles_runs_and_255_is_refused(tmp_path):
+    """Every MAVLink system id but the ground station's (255) can be a vehicle."""
+    from runtime.errors import ConfigError
+    from sil.inprocess import simulate
+    data = fleet_scenario(254, "chain")
+    path = tmp_path / "f254.toml"
+    path.write_bytes(tomli_w.dumps(data).encode())
+    loaded = load_scenario(path, ["run.duration_s=0.5"])
+    result = simulate(loaded)
+    assert result.status == "completed" and result.recorder.whole_ticks(254) == 5
+    extra = dict(data["vehicles"][-1], id=255)
+    path.write_bytes(tomli_w.dumps(dict(data, vehicles=data["vehicles"] + [extra])).encode())
+    with pytest.raises(ConfigError, match="vehicles"):
+        load_scenario(path)
+    data["vehicles"][0]["id"] = 255
+    path.write_bytes(tomli_w.dumps(data).encode())
+    with pytest.raises(ConfigError, match="254"):
+        load_scenario(path)

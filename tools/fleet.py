@@ -37,9 +37,9 @@ def edges(n: int, topology: str) -> list[list[int]]:
 
 def fleet_scenario(n: int, topology: str = "chain", base: Path = PAPER,
                    turn_radius_m: float = 30.0, name: str | None = None) -> dict:
-    """The scenario dict of an n-vehicle fleet (2 <= n <= 250, MAVLink system ids)."""
-    if not 2 <= n <= 250:
-        raise ValueError(f"--vehicles {n}: expected 2..250 (MAVLink system ids, 255 is the GCS)")
+    """The scenario dict of an n-vehicle fleet (2 <= n <= 254, MAVLink system ids)."""
+    if not 2 <= n <= 254:
+        raise ValueError(f"--vehicles {n}: expected 2..254 (MAVLink system ids, 255 is the GCS)")
     spacing = min(10.0, 1.6 * turn_radius_m / max(1, n - 1))   # |d| <= 0.8 R
     vehicles = []
     for k in range(n):

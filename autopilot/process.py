@@ -142,8 +142,10 @@ class AutopilotProcess:
         return bool(payloads)
 
     def drain_clock(self, timeout_s: float, k: int) -> bool:
-        datagrams = self.clock.recv_from(timeout_s)
-        for datagram, address in datagrams:
+        """Take the router's marks; True if one came (junk is counted, and is no sign
+        of the router: it must not hold back the re-sent READY nor the stall timer)."""
+        got = False
+        for datagram, address in self.clock.recv_from(timeout_s):
             if address != self.router_clock:   # marks count only from the router's socket
                 self.clock_rejected["wrong_address"] += 1
                 continue
@@ -156,9 +158,12 @@ class AutopilotProcess:
                 self.clock_rejected["not_for_this_vehicle"] += 1
             elif mark.kind == lockstep_clock.END:   # tick mark.tick is past the run's end
                 self.end_tick = mark.tick if self.end_tick is None else min(self.end_tick, mark.tick)
-            elif mark.tick >= k:  # with lookahead, marks of later ticks come early
-                self.release_counts[mark.tick] = mark.count
-        return bool(datagrams)
+                got = True
+            else:
+                got = True
+                if mark.tick >= k:  # with lookahead, marks of later ticks come early
+                    self.release_counts[mark.tick] = mark.count
+        return got
 
     def released(self, k: int) -> bool:
         """RELEASE(k) and every payload it counts are in."""

@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 import traceback
+from pathlib import Path
 
 NODE_MODULES = ("sil.plant_process", "autopilot.process", "comms.router_process",
                 "runtime.node_command")
@@ -43,10 +44,27 @@ def preload() -> None:
 
 def can_fork() -> bool:
     """Fork unless other threads run here, or ``CPF_SPAWN=exec`` asks for exec (to
-    compare, or to debug a node as its own interpreter)."""
+    compare, or to debug a node as its own interpreter).
+
+    Other threads: Python's, and native ones with a name of their own. A Zenoh session
+    once opened leaves its runtime's threads (``app-0``, ``net-0``, ``acc-0``, ...), and
+    a forked child's own ``zenoh.open`` then hangs (tested). OpenBLAS's pool threads
+    keep the process's name and are safe to fork over (it re-creates them)."""
     if os.environ.get("CPF_SPAWN", "fork") == "exec":
         return False
-    return hasattr(os, "fork") and threading.active_count() == 1
+    if not hasattr(os, "fork") or threading.active_count() != 1:
+        return False
+    return not foreign_threads()
+
+
+def foreign_threads() -> list[str]:
+    """Names of this process's native threads not named like its main thread."""
+    try:
+        main = Path("/proc/self/comm").read_text().strip()
+        names = [(t / "comm").read_text().strip() for t in Path("/proc/self/task").iterdir()]
+    except OSError:   # no procfs: the Python threads are all we can see
+        return []
+    return [n for n in names if n != main]
 
 
 class ForkedNode:

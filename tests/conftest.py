@@ -1,9 +1,16 @@
 """Shared fixtures: the paper scenarios, run once per session in one process."""
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
+
+# A test run started in the background of a non-interactive shell (``pytest &``)
+# inherits SIGINT ignored, and so would every cpf process the tests start: the Ctrl-C
+# tests need Python's default handling, which a user's terminal gives.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper"

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +84,17 @@ def test_no_fork_while_another_thread_runs(monkeypatch):
     assert spawn.can_fork()
     monkeypatch.setenv("CPF_SPAWN", "exec")
     assert not spawn.can_fork()
+
+
+def test_no_fork_after_a_zenoh_session_was_opened():
+    """A child forked over Zenoh's runtime threads hangs in its own zenoh.open, so a
+    process that opened a session (as tests do) execs its children instead."""
+    code = ("import zenoh\n"
+            "from sil import spawn\n"
+            "assert spawn.can_fork(), spawn.foreign_threads()\n"
+            "zenoh.open(zenoh.Config()).close()\n"
+            "assert not spawn.can_fork() and spawn.foreign_threads()\n")
+    env = {k: v for k, v in os.environ.items() if k != "CPF_SPAWN"}
+    done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                  env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr

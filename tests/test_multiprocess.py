@@ -254,31 +254,21 @@ def test_standalone_processes_find_each_other_from_the_config(tmp_path):
         "fc-1.tlog", "fc-2.tlog", "fc-3.tlog", "vehicle-1.tlog", "vehicle-2.tlog", "vehicle-3.tlog"]
 
 
-def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
-    """Junk, foreign and misaddressed marks on every lockstep clock socket while a run
-    goes on: all dropped and counted, the run identical to in-process."""
+def _run_while_spraying(argv, base, to_router, to_autopilot, ids, period_s):
+    """``main(argv)`` while a thread sends ``to_router`` to the router's clock socket
+    and ``to_autopilot`` to the clock socket of each autopilot in ``ids``, every
+    ``period_s``; returns (exit code, [rounds sent])."""
     import socket
     import threading
-
-    from comms.lockstep_clock import READY, RELEASE, ClockMark, encode_mark
-    base = free_port_base([1, 2, 3])
-    junk = [b"", b"not a mark", encode_mark(ClockMark(READY, 9, 1, 0))[:-1] + b"\x07",
-            encode_mark(ClockMark(READY, 9, 1, 0)),                       # no vehicle 9
-            encode_mark(ClockMark(READY, 1, 10**6, 0))]                   # forged: vehicle 1 "done"
-    to_autopilot = [b"\xff" * 18, encode_mark(ClockMark(RELEASE, 3, 10**6, 0)),   # not for 1/2
-                    encode_mark(ClockMark(READY, 1, 10**6, 0)),          # READY to a vehicle
-                    encode_mark(ClockMark(RELEASE, 1, 50, 0)),           # forged releases
-                    encode_mark(ClockMark(RELEASE, 2, 50, 0))]
-    stop = threading.Event()
-    sent = [0]
+    stop, sent = threading.Event(), [0]
 
     def spray():
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            while not stop.wait(0.002):
-                for d in junk:
+            while not stop.wait(period_s):
+                for d in to_router:
                     sock.sendto(d, ("127.0.0.1", base + 1))
-                for i in (1, 2):
+                for i in ids:
                     for d in to_autopilot:
                         sock.sendto(d, ("127.0.0.1", base + 10 * i + 2))
                 sent[0] += 1
@@ -288,11 +278,27 @@ def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
     t = threading.Thread(target=spray, daemon=True)
     t.start()
     try:
-        code = main(["run", str(SCENARIO), "--out", str(tmp_path / "lock"), "--quiet",
-                     "--port-base", str(base), "--duration", "20", "--no-plots"])
+        return main(argv), sent
     finally:
         stop.set()
         t.join(timeout=5)
+
+
+def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
+    """Junk, foreign and misaddressed marks on every lockstep clock socket while a run
+    goes on: all dropped and counted, the run identical to in-process."""
+    from comms.lockstep_clock import READY, RELEASE, ClockMark, encode_mark
+    base = free_port_base([1, 2, 3])
+    junk = [b"", b"not a mark", encode_mark(ClockMark(READY, 9, 1, 0))[:-1] + b"\x07",
+            encode_mark(ClockMark(READY, 9, 1, 0)),                       # no vehicle 9
+            encode_mark(ClockMark(READY, 1, 10**6, 0))]                   # forged: vehicle 1 "done"
+    to_autopilot = [b"\xff" * 18, encode_mark(ClockMark(RELEASE, 3, 10**6, 0)),   # not for 1/2
+                    encode_mark(ClockMark(READY, 1, 10**6, 0)),          # READY to a vehicle
+                    encode_mark(ClockMark(RELEASE, 1, 50, 0)),           # forged releases
+                    encode_mark(ClockMark(RELEASE, 2, 50, 0))]
+    code, sent = _run_while_spraying(
+        ["run", str(SCENARIO), "--out", str(tmp_path / "lock"), "--quiet", "--port-base",
+         str(base), "--duration", "20", "--no-plots"], base, junk, to_autopilot, (1, 2), 0.002)
     assert code == 0
     lock = json.loads((tmp_path / "lock" / "metrics.json").read_text())
     assert sent[0] > 0 and sum(lock["clock_rejected"].values()) > 0
@@ -538,38 +544,15 @@ def test_a_run_that_cannot_finish_stops_at_its_cap_and_warns(tmp_path, capsys):
 def test_forged_arrival_and_end_marks_are_dropped_and_change_nothing(tmp_path):
     """A READY saying 'arrived at tick 0' from a stranger, END marks to the autopilots
     from a non-router address: dropped as wrong_address; the run ends as in-process."""
-    import socket
-    import threading
-
     from comms.lockstep_clock import END, READY, ClockMark, encode_mark
     scenario = _line(tmp_path)
     base = free_port_base([1, 2, 3])
     forged_ready = [encode_mark(ClockMark(READY, i, k, 0, 1)) for i in (1, 2, 3) for k in (1, 5)]
     forged_end = [encode_mark(ClockMark(END, i, k, 0)) for i in (1, 2, 3) for k in (3, 50)]
-    stop, sent = threading.Event(), [0]
-
-    def spray():
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            while not stop.wait(0.005):
-                for d in forged_ready:
-                    sock.sendto(d, ("127.0.0.1", base + 1))
-                for i in (1, 2, 3):
-                    for d in forged_end:
-                        sock.sendto(d, ("127.0.0.1", base + 10 * i + 2))
-                sent[0] += 1
-        finally:
-            sock.close()
-
-    t = threading.Thread(target=spray, daemon=True)
-    t.start()
-    try:
-        out = tmp_path / "lock"
-        code = main(["run", str(scenario), "--out", str(out), "--quiet", "--port-base", str(base),
-                     "--no-plots"])
-    finally:
-        stop.set()
-        t.join(timeout=5)
+    out = tmp_path / "lock"
+    code, sent = _run_while_spraying(
+        ["run", str(scenario), "--out", str(out), "--quiet", "--port-base", str(base),
+         "--no-plots"], base, forged_ready, forged_end, (1, 2, 3), 0.005)
     assert code == 0
     lock = json.loads((out / "metrics.json").read_text())
     assert sent[0] > 0 and lock["clock_rejected"].get("wrong_address", 0) > 0

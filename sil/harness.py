@@ -1,7 +1,8 @@
 """Multi-process harness: start a run's router, plants and autopilots, supervise, stop.
 
-Every child is ``python -m runtime.cli <role> --scenario <resolved> ...`` with its
-output in ``logs/<name>.log``. The harness waits for each to report ready, then
+Every child runs ``python -m runtime.cli <role> --scenario <resolved> ...`` with its
+output in ``logs/<name>.log``: forked from this process with the node code loaded
+(sil/spawn.py), or exec'd where forking is not safe. The harness waits for each to report ready, then
 polls them: when all exit 0 the run is complete; when one dies the rest are stopped
 and ``ChildFailed`` names it, its exit status and the tail of its log. Ctrl-C, a
 crash of the harness or any exception stops every child (SIGTERM, then SIGKILL);

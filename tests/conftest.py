@@ -37,3 +37,19 @@ def paper_runs():
     names = ("strategy1-event", "strategy2-event", "strategy2-continuous",
              "strategy2-periodic")
     return {(n, s): run_paper(n, s)[0] for n in names for s in (1, 2, 3)}
+
+
+def deliver_due(flight: list, t_us: int, coordinators: dict, t: float):
+    """Hand the coordinators every message of ``flight`` due by ``t_us``, in order.
+    ``flight`` holds (due_us, order, kind "state" | "ack", src, dst, fields); returns
+    (what is still in flight, STATE messages delivered, ACKs delivered)."""
+    due = sorted(m for m in flight if m[0] <= t_us)
+    states = acks = 0
+    for _, _, kind, src, dst, f in due:
+        if kind == "state":
+            coordinators[dst].receive_state(src, f[0], f[1], f[2], t)
+            states += 1
+        else:
+            coordinators[dst].receive_ack(src, f[0], t, f[1])
+            acks += 1
+    return [m for m in flight if m[0] > t_us], states, acks

@@ -14,6 +14,7 @@ import pytest
 from autopilot.core.coordination import (LINK_BLOCKS, link_block_rows, normalized_laplacian)
 from autopilot.core.coordinator import ESTIMATORS, CoordinationParams, Coordinator
 from autopilot.core.paths import ConstantSpeed
+from conftest import deliver_due
 from runtime.config import CoordinationCfg
 
 V = 1.25
@@ -133,13 +134,7 @@ def run_with_delays(nb, estimator, protocol, seed, ticks, delay_out, delay_back,
         t = t_us * 1e-6
         for c in cs.values():
             c.apply_due(t)
-        due = sorted(m for m in flight if m[0] <= t_us)
-        flight = [m for m in flight if m[0] > t_us]
-        for _, _, kind, src, dst, f in due:
-            if kind == "state":
-                cs[dst].receive_state(src, f[0], f[1], f[2], t)
-            else:
-                cs[dst].receive_ack(src, f[0], t, f[1])
+        flight, _, _ = deliver_due(flight, t_us, cs, t)
         yield tick, cs
         for c in cs.values():
             c.advance(DT)

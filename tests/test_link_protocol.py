@@ -13,6 +13,7 @@ import pytest
 from autopilot.core.coordinator import CoordinationParams, Coordinator, EstimatorBlock
 from autopilot.core.link_protocol import LinkProtocol
 from autopilot.core.paths import ConstantSpeed
+from conftest import deliver_due
 
 V = 1.25                       # v_bar_d [m/s]
 SP = ConstantSpeed(V)
@@ -325,15 +326,9 @@ def run_pair(protocol, seed, ticks, delay_out, delay_back, speeds=(1.3, 1.15), l
         t = t_us * 1e-6
         for c in cs.values():
             c.apply_due(t)
-        due = sorted(m for m in flight if m[0] <= t_us)
-        flight = [m for m in flight if m[0] > t_us]
-        for _, _, kind, src, dst, f in due:
-            if kind == "state":
-                cs[dst].receive_state(src, f[0], f[1], f[2], t)
-                events["states"] += 1
-            else:
-                cs[dst].receive_ack(src, f[0], t, f[1])
-                events["acks"] += 1
+        flight, states, acks = deliver_due(flight, t_us, cs, t)
+        events["states"] += states
+        events["acks"] += acks
         yield tick, cs, gam, events
         for c in cs.values():
             c.advance(DT_US * 1e-6)

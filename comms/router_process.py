@@ -185,7 +185,8 @@ class RouterProcess:
         the tick every vehicle not lost has finished (its READY says how far it is)."""
         for i in self.ids:
             self.link.deliver(i, encode(GammaMessage(ROUTER_ID, 1, t_s, 0.0, STOP, dst=i)))
-        last = min(self.core.ready.get(i, 0) for i in self.ids if i not in self.lost) - 1
+        last = min((self.core.ready.get(i, 0) for i in self.ids if i not in self.lost),
+                   default=0) - 1
         self.end_summary = self.end.summary(self.dt_us, last)
         print(f"router: every target has reached the end of the path; stopping the vehicles "
               f"after tick {last}", flush=True)

@@ -138,7 +138,7 @@ class Canary:
 
     CODE = ("import json, sys, time\n"
             "t0 = time.monotonic(); k = 0; n = 0\n"
-            "while not sys.stdin.closed and time.monotonic() - t0 < 3600:\n"
+            "while time.monotonic() - t0 < 3600:   # ended by terminate()\n"
             "    k += 1; target = t0 + 0.02 * k; d = target - time.monotonic()\n"
             "    time.sleep(max(0.0, d)); n += time.monotonic() - target > 0.010\n"
             "    open(sys.argv[1], 'w').write(json.dumps(n)) if k % 25 == 0 else None\n")

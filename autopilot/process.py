@@ -67,7 +67,7 @@ class AutopilotProcess:
         tlog = (run_dir / "mavlink" / f"vehicle-{vehicle_id}.tlog") if run_dir else None
         if tlog:
             tlog.parent.mkdir(parents=True, exist_ok=True)
-        # the vehicle, not this companion, talks to a ground station (sil/plant_links.py)
+        # the vehicle, not this companion, talks to a ground station (sil/vehicle/links.py)
         signing = link_signing(loaded, run_dir).get("companion", {})
         self.profile = next(v for v in scn.vehicles if v.id == vehicle_id).profile
         self.stock = ardupilot.StockState(

@@ -8,7 +8,7 @@ from comms.impairments import (BernoulliLoss, DistanceDelay, FixedDelay, Gilbert
                                Link, NoLoss, ScheduledDelay, TruncatedNormalDelay, UniformDelay)
 from comms.routing import delivery_sets
 
-STREAM_CHANNEL = 2  # random stream kind (sensor noise is 1), see sil.build
+STREAM_CHANNEL = 2  # random stream kind (sensor noise is 1), see sil.vehicle.build
 
 
 def delay_model(cfg):

@@ -2,7 +2,7 @@
 station or a companion computer sends it, and what it answers.
 
 Like comms/mavlink_codec.py this is MAVLink-only code (pymavlink's common dialect);
-the vehicle's logic (sil/firmware) sees typed requests and SI units.
+the vehicle's logic (sil/vehicle/firmware) sees typed requests and SI units.
 
 Mode numbers (HEARTBEAT.custom_mode) follow the ArduPilot firmware that ground
 stations map a vehicle type to, so MAVProxy and QGroundControl name them right:

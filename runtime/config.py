@@ -119,7 +119,7 @@ class InitialCfg(Section):
 
 
 class VehicleCfg(Section):
-    # = MAVLink system id; 255 is the ground station's (sil/plant_links.py GCS_SYSTEM)
+    # = MAVLink system id; 255 is the ground station's (sil/vehicle/links.py GCS_SYSTEM)
     id: Annotated[int, Field(ge=1, le=254)]
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0

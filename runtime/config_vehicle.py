@@ -32,7 +32,7 @@ class MavlinkCfg(Section):
 
 
 class FirmwareCfg(Section):
-    """The SIL vehicle's flight controller (sil/flight_controller.py): the start values of
+    """The SIL vehicle's flight controller (sil/vehicle/flight_controller.py): the start values of
     its parameters FS_SP_TIMEOUT, FS_HB_TIMEOUT, FS_ACTION, SP_U_MAX, SP_R_MAX,
     SP_MAX_AHEAD, SP_MAX_AGE, and its ground-station telemetry rates (TEL_*_HZ).
     1 s without a setpoint is 10 missed control periods (PX4's COM_OF_LOSS_T is 1 s,

@@ -10,10 +10,12 @@ K0 = max_i k_i (the last arrival) and L = the lockstep router's lookahead
 K = K0 + L, or the cap's last tick if that comes first. L is what the lockstep router
 may already have released when it learns K0, so this end is the same in every mode.
 
-The in-process loop (sil/inprocess.py) and the lockstep router (comms/router.py) both
+The in-process loop (sil/runner/inprocess.py) and the lockstep router (comms/router.py) both
 keep one ``RunEnd`` and feed it arrivals; the recorded run is ticks 0..K.
 """
 from __future__ import annotations
+
+from runtime.errors import ConfigError
 
 
 class RunEnd:
@@ -78,3 +80,14 @@ class RunEnd:
                 "arrivals_s": {str(i): round((t + 1) * dt, 6)
                                for i, t in sorted(self.arrivals.items()) if t <= k},
                 "not_arrived": [i for i in self.ids if self.arrivals.get(i, k + 1) > k]}
+
+
+def check_runnable(scn, mode: str) -> None:
+    """ConfigError if a valid scenario still cannot run in ``mode`` (``cpf run``, and ``cpf sweep``
+    to refuse a sweep before any run starts)."""
+    scn.check_mode(mode)
+    key, seconds = ("run.duration_s", scn.run.duration_s) if not scn.until_path_end else \
+        ("run.max_duration_s", scn.max_duration_s())
+    if seconds * scn.run.control_rate_hz < 1.0:
+        raise ConfigError(f"{key} = {seconds} is shorter than one control "
+                          f"period (1 / run.control_rate_hz = {1.0 / scn.run.control_rate_hz:g} s)")

@@ -19,8 +19,8 @@ PAPER = ROOT / "configs" / "paper"
 def run_paper(name: str, seed: int, *extra: str):
     """Simulate configs/paper/<name>.toml in process; return (metrics, recorder)."""
     from runtime.config import load_scenario
-    from sil.inprocess import simulate
-    from sil.outputs import analyse
+    from sil.runner.inprocess import simulate
+    from sil.results.outputs import analyse
 
     loaded = load_scenario(PAPER / f"{name}.toml", [f"run.seed={seed}", *extra])
     result = simulate(loaded)

@@ -1,6 +1,6 @@
 """Issue 9: the CPF autopilot drives stock ArduPilot Rover boats (profile "ardupilot").
 
-Three plants present ArduPilot Rover's face (sil/ardupilot_face.py: arming and GUIDED
+Three plants present ArduPilot Rover's face (sil/vehicle/ardupilot_face.py: arming and GUIDED
 refused while they boot, no ODOMETRY, state streams on their own boot clock, an EKF
 origin of their own, Rover's 3 s GUIDED timeout); three autopilots in that profile and
 the router, in real time. Boot delays are shortened (2 s / 4 s instead of 25 s / 45 s)
@@ -16,7 +16,7 @@ import sys
 import time
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
+from cpf.cli import main
 from runtime.ports import free_port_base
 from test_vehicle_gcs import GUIDED, HOLD, Gcs, _is, mav
 
@@ -66,7 +66,7 @@ def test_operator_handover_and_stale_state(tmp_path):
     gcs = Gcs()
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "run", SCENARIO, "--mode", "realtime",
+        [sys.executable, "-m", "cpf.cli", "run", SCENARIO, "--mode", "realtime",
          "--duration", "35", "--out", str(out), "--quiet", "--no-plots",
          "--port-base", str(free_port_base([1, 2, 3])),
          "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.port}", *STOCK,

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
+from cpf.cli import main
 
 EXPECTED = {"metrics.json", "timeseries.csv", "scenario.resolved.toml", "plots", "router.jsonl",
             "estimates.csv", ".cpf-run"}
@@ -22,7 +22,7 @@ REQUIRED_METRICS = {
 
 
 def test_help_explains():
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "run", "--help"], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "cpf.cli", "run", "--help"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     for word in ("--seed", "--duration", "--set", "--out", "--mode", "inprocess", "lockstep",
@@ -138,7 +138,7 @@ def test_bad_out_paths_exit_2_with_a_message(tmp_path, capsys):
 
 
 def test_an_interrupted_inprocess_run_keeps_what_it_recorded(tmp_path, monkeypatch):
-    import sil.inprocess as inprocess
+    import sil.runner.inprocess as inprocess
     calls = {"n": 0}
     real = inprocess.quantize_measurement
 

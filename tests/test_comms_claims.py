@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from conftest import run_paper
-from sil.metrics import estimator_desync
+from sil.results.metrics import estimator_desync
 
 NAMES = ("strategy2-event", "strategy2-delay-naive", "strategy2-delay-handshake",
          "strategy2-delay-taumax", "strategy2-loss")

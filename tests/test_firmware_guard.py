@@ -1,9 +1,9 @@
-"""sil.firmware.setpoint_guard: drop reasons, their order, hostile values, no lock-out."""
+"""sil.vehicle.firmware.setpoint_guard: drop reasons, their order, hostile values, no lock-out."""
 import math
 
 import pytest
 
-from sil.firmware.setpoint_guard import REASONS, Envelope, setpoint_drop_reason
+from sil.vehicle.firmware.setpoint_guard import REASONS, Envelope, setpoint_drop_reason
 
 ENV = Envelope(u_max_mps=2.0, r_max_rps=0.5, max_ahead_s=0.5, max_age_s=1.0)
 NOW = 100.0

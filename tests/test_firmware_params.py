@@ -1,10 +1,10 @@
-"""sil.firmware.params: spec validation, float32 storage, refused and recorded sets."""
+"""sil.vehicle.firmware.params: spec validation, float32 storage, refused and recorded sets."""
 import math
 import struct
 
 import pytest
 
-from sil.firmware.params import ParamChange, ParamSpec, ParamTable, SetResult, float32
+from sil.vehicle.firmware.params import ParamChange, ParamSpec, ParamTable, SetResult, float32
 
 SPECS = [
     ParamSpec("FS_SP_TIMEOUT", "REAL32", 1.0, 0.1, 10.0, "s", "setpoint timeout"),

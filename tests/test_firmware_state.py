@@ -1,7 +1,7 @@
-"""sil.firmware.state: arming, modes, failsafes, references, system status."""
+"""sil.vehicle.firmware.state: arming, modes, failsafes, references, system status."""
 import pytest
 
-from sil.firmware.state import Event, FailsafeConfig, Mode, Outcome, Result, VehicleState
+from sil.vehicle.firmware.state import Event, FailsafeConfig, Mode, Outcome, Result, VehicleState
 
 CFG = FailsafeConfig(setpoint_timeout_s=1.0, heartbeat_timeout_s=3.0)
 A, D, T = Result.ACCEPTED, Result.DENIED, Result.TEMPORARILY_REJECTED

@@ -48,7 +48,7 @@ def test_turn_radius_option_and_hostile_radius(tmp_path, capsys):
 def test_a_fleet_of_254_vehicles_runs_and_255_is_refused(tmp_path):
     """Every MAVLink system id but the ground station's (255) can be a vehicle."""
     from runtime.errors import ConfigError
-    from sil.inprocess import simulate
+    from sil.runner.inprocess import simulate
     data = fleet_scenario(254, "chain")
     path = tmp_path / "f254.toml"
     path.write_bytes(tomli_w.dumps(data).encode())

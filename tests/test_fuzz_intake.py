@@ -19,9 +19,9 @@ from comms.messages import (READY, STATE, DecodeError, GammaMessage, InboxFilter
                             decode_truth, encode)
 from comms.router import RouterCore
 from runtime.config import load_scenario
-from sil.build import flight_controller
-from sil.firmware.streams import StreamRates
-from sil.vehicle_server import VehicleServer
+from sil.vehicle.build import flight_controller
+from sil.vehicle.firmware.streams import StreamRates
+from sil.vehicle.server import VehicleServer
 
 from conftest import PAPER
 

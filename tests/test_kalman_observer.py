@@ -18,7 +18,7 @@ from runtime.errors import ConfigError
 from runtime.signals import Setpoint
 from runtime.vehicle import load_vehicle
 from sil.dynamics.inner_loop import InnerLoopGains
-from sil.plant import PlantNode, SensorNoise
+from sil.vehicle.plant import PlantNode, SensorNoise
 
 ROOT = Path(__file__).resolve().parents[1]
 MAIN = ROOT / "configs" / "paper" / "strategy2-event.toml"

@@ -75,7 +75,7 @@ def test_mavproxy_watches_commands_and_tunes_the_fleet(tmp_path):
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     out = tmp_path / "run"
     run = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "run", str(PAPER / "strategy2-event.toml"),
+        [sys.executable, "-m", "cpf.cli", "run", str(PAPER / "strategy2-event.toml"),
          "--mode", "realtime", "--duration", "45", "--out", str(out), "--quiet", "--no-plots",
          "--port-base", str(free_port_base([1, 2, 3])),
          "--set", f"endpoints.gcs=udp:127.0.0.1:{port}", "--set", "mavlink.vehicle_type=surface_boat"],

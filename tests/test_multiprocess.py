@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
+from cpf.cli import main
 from runtime.ports import free_port_base
 
 SCENARIO = PAPER / "strategy2-event.toml"
@@ -159,7 +159,7 @@ def test_flight_controller_tlog_records_the_vehicle_side(tmp_path):
 
 def _start_harness(tmp_path, duration="3000"):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+    proc = subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                              "--mode", "lockstep", "--out", str(out), "--port-base", "auto",
                              "--duration", duration, "--quiet", "--no-plots"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -240,7 +240,7 @@ def test_standalone_processes_find_each_other_from_the_config(tmp_path):
     cmds = [["autopilot", "--vehicle", "1"], ["plant", "--vehicle", "2"], ["router"],
             ["autopilot", "--vehicle", "2"], ["plant", "--vehicle", "1"],
             ["autopilot", "--vehicle", "3"], ["plant", "--vehicle", "3"]]  # any order
-    procs = [subprocess.Popen([sys.executable, "-m", "runtime.cli", *c, *common], cwd=ROOT,
+    procs = [subprocess.Popen([sys.executable, "-m", "cpf.cli", *c, *common], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
              for c in cmds]
     try:
@@ -365,7 +365,7 @@ def test_sigterm_and_harness_death_under_cpu_load_leave_no_process(tmp_path):
 
 def test_two_lockstep_runs_started_at_once_without_port_options_both_succeed(tmp_path):
     """Issue 12 item 3: harness-started runs pick free ports unless the scenario fixes them."""
-    procs = [subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+    procs = [subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                                "--out", str(tmp_path / f"run{k}"), "--duration", "10",
                                "--quiet", "--no-plots"], cwd=ROOT, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for k in (1, 2)]
@@ -388,7 +388,7 @@ def test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it
     coordinates without it; vehicles 1 and 3 finish, the router ends the run, and the
     harness fails naming vehicle 2, with the run directory and status kept."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+    proc = subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                              "--mode", "realtime", "--out", str(out), "--duration", "20",
                              "--quiet", "--no-plots", "--set", "run.vehicle_timeout_s=3"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -421,7 +421,7 @@ def test_progress_on_a_terminal_and_silence_otherwise(tmp_path):
     import termios
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))   # 120 columns
-    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+    proc = subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                              "--out", str(tmp_path / "tty"), "--duration", "1500", "--no-plots"],
                             cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=slave)
@@ -439,7 +439,7 @@ def test_progress_on_a_terminal_and_silence_otherwise(tmp_path):
     os.close(master)
     assert proc.returncode == 0
     assert b"tick/s" in seen and b"msgs " in seen
-    quiet = subprocess.run([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO), "--out",
+    quiet = subprocess.run([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO), "--out",
                             str(tmp_path / "pipe"), "--duration", "20", "--no-plots"],
                            cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert quiet.returncode == 0 and "tick/s" not in quiet.stderr and quiet.stderr == ""

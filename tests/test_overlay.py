@@ -1,4 +1,4 @@
-"""Tests for ``cpf overlay`` (sil/overlay.py): two short runs on one figure, bad input refused."""
+"""Tests for ``cpf overlay`` (sil/figures/overlay.py): two short runs on one figure, bad input refused."""
 import json
 import shutil
 from pathlib import Path
@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.cli import main
-from sil import overlay as ov
+from cpf.cli import main
+from sil.figures import overlay as ov
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
@@ -97,7 +97,7 @@ def test_overlay_help_explains():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "runtime.cli", "overlay", "--help"], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "cpf.cli", "overlay", "--help"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     for word in ("RUN_DIR", "--out", "--labels", "examples:", "cpf overlay"):

@@ -72,8 +72,8 @@ def test_circle_and_waypoint_centre_paths():
 def test_example_runs_follow_their_paths(name):
     """The example scenarios, in process, full length (~3 s each): every vehicle ends on
     its lane and the fleet in formation."""
-    from sil.inprocess import simulate
-    from sil.outputs import analyse
+    from sil.runner.inprocess import simulate
+    from sil.results.outputs import analyse
 
     loaded = load_scenario(EXAMPLES / f"{name}.toml", ["run.seed=1"])
     result = simulate(loaded)

@@ -1,4 +1,4 @@
-"""Tests for sil.plots (Figures 3-5 as PNGs)."""
+"""Tests for sil.figures.plots (Figures 3-5 as PNGs)."""
 import subprocess
 import sys
 from pathlib import Path
@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sil import plots
+from sil.figures import plots
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 L_STRAIGHT, RADIUS = 300.0, 100.0
@@ -127,7 +127,7 @@ def test_plot_run_writes_exactly_three(tmp_path, run):
 
 
 def test_import_does_not_load_matplotlib():
-    code = "import sys, sil.plots; assert 'matplotlib' not in sys.modules"
+    code = "import sys, sil.figures.plots; assert 'matplotlib' not in sys.modules"
     root = Path(__file__).resolve().parents[1]
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
 
@@ -195,7 +195,7 @@ def test_error_axes_cover_the_whole_run():
 
 def test_links_time_axis_spans_the_run_duration(tmp_path, monkeypatch):
     """Messages stop at 390 s of a 520 s run: the axis still reaches 520 s."""
-    from sil import plot_links as pl
+    from sil.figures import plot_links as pl
 
     ledger = [{"src": s, "dst": d, "seq": k, "kind": 0, "t_send": t, "t_due": t,
                "t_deliver": t + 0.1, "fate": "delivered"}
@@ -261,7 +261,7 @@ def test_lawnmower_map_keeps_its_own_extent():
 
 
 def test_long_runs_keep_a_bounded_number_of_snapshots():
-    from sil.plots import MAX_SNAPSHOTS, snapshot_period
+    from sil.figures.plots import MAX_SNAPSHOTS, snapshot_period
     assert snapshot_period(np.arange(0, 520, 0.1)) == 60.0          # the paper's figures
     for span in (1000.0, 1e4, 1e5, 1e6):
         period = snapshot_period(np.array([0.0, span]))

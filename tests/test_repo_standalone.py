@@ -3,7 +3,7 @@
 Checked on every tracked (and new, not ignored) text file: no pointer outside the
 repository or to design notes it does not carry; every ``docs/...`` file named
 exists; every "docs/<name>.md section N" cited is a numbered (or lettered) heading
-of that file; every repository path named in the text (``sil/plant.py``,
+of that file; every repository path named in the text (``sil/vehicle/plant.py``,
 ``configs/vehicles/sirene.toml``, ...) exists.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ DOCS_FILE = re.compile(r"(?<![\w./-])docs/[\w./-]*\w\.[A-Za-z0-9]+")
 _ID = r"(?:[0-9]+|[A-Z])"
 CITATION = re.compile(rf"(?<![\w./-])docs/([\w.-]+\.md),?[\s#]+sections?[\s#]+"
                       rf"({_ID}(?:(?:\s*,\s*|[\s#]+and[\s#]+){_ID})*)\b")
-REPO_PATH = re.compile(r"(?<![\w./-])(?:autopilot|comms|sil|runtime|configs|tools|tests|docs)"
+REPO_PATH = re.compile(r"(?<![\w./-])(?:autopilot|comms|sil|runtime|cpf|configs|tools|tests|docs)"
                        r"/[\w./-]*\w\.(?:py|toml|md)\b")
 HEADING = re.compile(rf"^#{{1,6}}\s+({_ID})\.\s", re.MULTILINE)
 

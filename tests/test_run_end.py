@@ -20,12 +20,12 @@ from comms.router import RouterCore
 from conftest import PAPER
 from runtime.config import load_scenario
 from runtime.errors import ConfigError
-from runtime.run_command import check_runnable
+from runtime.run_end import check_runnable
 from runtime.run_end import RunEnd
-from sil.build import flight_controller
-from sil.firmware.streams import StreamRates
-from sil.plant_links import FcLink
-from sil.vehicle_server import VehicleServer
+from sil.vehicle.build import flight_controller
+from sil.vehicle.firmware.streams import StreamRates
+from sil.vehicle.links import FcLink
+from sil.vehicle.server import VehicleServer
 
 EVENT = PAPER / "strategy2-event.toml"
 NAIVE = PAPER / "strategy2-delay-naive.toml"   # 0.5 s minimum delay: lookahead 5 ticks
@@ -196,7 +196,7 @@ def test_a_realtime_ready_carries_the_arrival_and_a_forged_one_is_not_believed()
     assert end.arrivals == {1: 40}       # 2's arrival after its own tick: ignored
 
 
-# ---- the vehicle's shutdown command (sil/vehicle_server.py) ----------------------------
+# ---- the vehicle's shutdown command (sil/vehicle/server.py) ----------------------------
 
 def _msg(encode_fn, system=255, component=190):
     m = mav.MAVLink(None, system, component)

@@ -17,12 +17,12 @@ import pytest
 from conftest import PAPER, ROOT
 from runtime.config import load_scenario
 from runtime.node_io import RowLog, read_rows
-from sil import run_stats
-from sil.inprocess import simulate
-from sil.metrics import order_statistic
-from sil.outputs import analyse
-from sil.record import COLUMNS
-from sil.run_writer import RunWriter
+from sil.results import run_stats
+from sil.runner.inprocess import simulate
+from sil.results.metrics import order_statistic
+from sil.results.outputs import analyse
+from sil.results.record import COLUMNS
+from sil.results.run_writer import RunWriter
 
 SCENARIO = PAPER / "strategy2-event.toml"
 
@@ -107,7 +107,7 @@ def test_killed_cpf_run_leaves_rows_and_says_it_was_running(tmp_path):
     """SIGKILL cannot be handled: what was streamed stays, metrics.json says 'running'
     with the pid that is gone, and every complete line of the timeseries parses."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+    proc = subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                              "--mode", "inprocess", "--duration", "5000", "--out", str(out),
                              "--quiet", "--no-plots"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -142,7 +142,7 @@ def test_interrupted_inprocess_run_keeps_streamed_rows(tmp_path):
     interrupted, every whole tick kept (also those after the last chunk), metrics
     computed over what was recorded."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", str(SCENARIO),
+    proc = subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                              "--mode", "inprocess", "--duration", "5000", "--out", str(out),
                              "--quiet", "--no-plots"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -174,8 +174,8 @@ def _node_logs(run_dir, ids, last_tick):
 
 
 def test_merge_joins_on_ticks_every_node_has_and_names_a_record_stopping_short(tmp_path):
-    from sil.multiprocess import merge_rows, stopped_short
-    from sil.record import Recorder
+    from sil.runner.multiprocess import merge_rows, stopped_short
+    from sil.results.record import Recorder
     _node_logs(tmp_path, (1, 2, 3), {"autopilot-2": 149})
     rec = Recorder()
     stats = merge_rows(tmp_path, (1, 2, 3), 100_000, rec)
@@ -202,7 +202,7 @@ def test_ledger_streamed_in_batches_equals_the_sorted_whole(tmp_path):
 
 
 def test_an_interrupt_during_a_flush_waits_for_its_end():
-    from sil.run_writer import uninterrupted
+    from sil.results.run_writer import uninterrupted
     done = []
     with pytest.raises(KeyboardInterrupt):
         with uninterrupted():
@@ -214,7 +214,7 @@ def test_an_interrupt_during_a_flush_waits_for_its_end():
 
 
 def test_order_statistic_reads_a_scratch_file_in_blocks(tmp_path, monkeypatch):
-    from sil.metrics import ScratchArray, ScratchColumn
+    from sil.results.metrics import ScratchArray, ScratchColumn
     monkeypatch.setattr(ScratchColumn, "BLOCK", 1000)
     rng = np.random.default_rng(5)
     values = np.where(rng.random(50_000) < 0.9, 0.0, rng.exponential(size=50_000))
@@ -237,7 +237,7 @@ def test_order_statistic_reads_a_scratch_file_in_blocks(tmp_path, monkeypatch):
     ('{"status": "running", "mode": "lockstep"}', "no raw/"),
 ])
 def test_cpf_collect_refuses_what_it_cannot_merge(tmp_path, capsys, metrics, named):
-    from runtime.cli import main
+    from cpf.cli import main
     (tmp_path / ".cpf-run").write_text("made by cpf run\n")
     (tmp_path / "metrics.json").write_text(metrics)
     assert main(["collect", str(tmp_path)]) == 2

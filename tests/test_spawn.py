@@ -1,4 +1,4 @@
-"""Forked node processes (sil/spawn.py): exit codes, signals, logs, titles, the fallback."""
+"""Forked node processes (sil/runner/spawn.py): exit codes, signals, logs, titles, the fallback."""
 from __future__ import annotations
 
 import os
@@ -13,13 +13,13 @@ import pytest
 
 from conftest import PAPER
 from runtime.ports import free_port_base
-from sil import spawn
+from sil.runner import spawn
 
 SCENARIO = PAPER / "strategy2-event.toml"
 
 
 def _node(*args: str) -> list[str]:
-    return [sys.executable, "-m", "runtime.cli", *args]
+    return [sys.executable, "-m", "cpf.cli", *args]
 
 
 def _wait_for(pred, timeout_s: float = 20.0) -> None:
@@ -90,7 +90,7 @@ def test_no_fork_after_a_zenoh_session_was_opened():
     """A child forked over Zenoh's runtime threads hangs in its own zenoh.open, so a
     process that opened a session (as tests do) execs its children instead."""
     code = ("import zenoh\n"
-            "from sil import spawn\n"
+            "from sil.runner import spawn\n"
             "assert spawn.can_fork(), spawn.foreign_threads()\n"
             "zenoh.open(zenoh.Config()).close()\n"
             "assert not spawn.can_fork() and spawn.foreign_threads()\n")

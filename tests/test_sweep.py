@@ -15,12 +15,12 @@ from pathlib import Path
 import pytest
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
+from cpf.cli import main
 from runtime.errors import ConfigError
 from runtime.sweep_file import load_sweep_file
-from sil import sweep_exec
-from sil.sweep import make_plan, parse_grid, parse_seeds, point_slug
-from sil.sweep_summary import METRICS
+from sil.sweeps import local_pool as sweep_exec
+from sil.sweeps.plan import make_plan, parse_grid, parse_seeds, point_slug
+from sil.sweeps.summary import METRICS
 
 SCENARIO = PAPER / "strategy2-event.toml"
 NOT_REPRODUCIBLE = {"wall_time_s", "realtime_factor"}
@@ -170,7 +170,7 @@ def test_sweep_file_reads_nested_keys_points_and_values(tmp_path):
     plan = make_plan(spec["scenario"], "inprocess", parse_seeds(spec["seeds"]), grid=spec["grid"],
                      sets=spec["points"], fixed=spec["set"], duration_s=spec["duration_s"])
     assert len(plan.runs) == 2 * 2 * 2
-    from sil.sweep import validate
+    from sil.sweeps.plan import validate
     validate(plan)         # the values parse back to what the scenario accepts
 
 
@@ -278,7 +278,7 @@ def _processes_mentioning(text: str) -> list[int]:
 def test_ctrl_c_stops_every_run_keeps_finished_ones_and_writes_the_summary(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "sweep", str(SCENARIO), "--seeds", "1-12",
+        [sys.executable, "-m", "cpf.cli", "sweep", str(SCENARIO), "--seeds", "1-12",
          "--duration", "300", "--jobs", "2", "--out", str(out), "--quiet"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -314,7 +314,7 @@ def test_a_killed_sweep_leaves_no_run_behind(tmp_path):
     via the hidden --supervised flag) and writes its run directory as interrupted."""
     out = tmp_path / "sweep"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "sweep", str(SCENARIO), "--seeds", "1-4",
+        [sys.executable, "-m", "cpf.cli", "sweep", str(SCENARIO), "--seeds", "1-4",
          "--jobs", "2", "--duration", "5000", "--out", str(out), "--quiet"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -14,7 +14,7 @@ import time
 import pytest
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
+from cpf.cli import main
 
 pytest.importorskip("distributed")
 
@@ -148,7 +148,7 @@ def _worker_runs() -> list[int]:
                     state = f.read().split()[2]
             except OSError:
                 continue
-            if b"runtime.cli run" in cmd and b"/cpf-sweep-" in cmd and state != "Z":
+            if b"cpf.cli run" in cmd and b"/cpf-sweep-" in cmd and state != "Z":
                 pids.append(int(d))
     return pids
 
@@ -156,7 +156,7 @@ def _worker_runs() -> list[int]:
 def test_ctrl_c_stops_the_runs_on_the_workers(cluster, tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "sweep", str(SCENARIO), "--seeds", "1-6",
+        [sys.executable, "-m", "cpf.cli", "sweep", str(SCENARIO), "--seeds", "1-6",
          "--duration", "2000", "--scheduler", cluster, "--out", str(out), "--quiet"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -21,7 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from conftest import PAPER, ROOT
-from runtime.cli import main
+from cpf.cli import main
 from runtime.ports import free_port_base
 from runtime.node_io import read_rows
 
@@ -53,7 +53,7 @@ def test_killed_autopilot_leaves_its_vehicle_in_hold(tmp_path):
     common = ["--scenario", str(SCENARIO), "--mode", "realtime", "--run-dir", str(tmp_path),
               "--set", f"endpoints.base_port={base}", "--set", "run.duration_s=20.0"]
     roles = [["router"]] + [[r, "--vehicle", str(i)] for r in ("plant", "autopilot") for i in (1, 2, 3)]
-    procs = {" ".join(r): subprocess.Popen([sys.executable, "-m", "runtime.cli", *r, *common],
+    procs = {" ".join(r): subprocess.Popen([sys.executable, "-m", "cpf.cli", *r, *common],
                                            cwd=ROOT, stdout=subprocess.DEVNULL,
                                            stderr=subprocess.PIPE, text=True) for r in roles}
     try:

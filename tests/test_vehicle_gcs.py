@@ -73,7 +73,7 @@ def realtime_run(tmp_path):
     gcs = Gcs()
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "run", str(PAPER / "strategy2-event.toml"),
+        [sys.executable, "-m", "cpf.cli", "run", str(PAPER / "strategy2-event.toml"),
          "--mode", "realtime", "--duration", "40", "--out", str(out), "--quiet", "--no-plots",
          "--port-base", str(free_port_base([1, 2, 3])),
          "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.port}",
@@ -193,7 +193,7 @@ def test_signed_gcs_link_answers_only_signed_requests(tmp_path):
     gcs.mav.signing.sign_outgoing = True
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "run", str(PAPER / "strategy2-event.toml"),
+        [sys.executable, "-m", "cpf.cli", "run", str(PAPER / "strategy2-event.toml"),
          "--mode", "realtime", "--duration", "12", "--out", str(out), "--quiet", "--no-plots",
          "--port-base", str(free_port_base([1, 2, 3])),
          "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.port}", "--set", "mavlink.signing.enabled=true",

@@ -13,10 +13,10 @@ from autopilot.ardupilot import StockState
 from comms.mavlink_udp import UdpEndpoint
 from comms.mavlink_vehicle import VehicleCodec, parse_request
 from runtime.config import load_scenario
-from sil.build import flight_controller
-from sil.firmware.streams import StreamRates
-from sil.plant_links import FcLink
-from sil.vehicle_server import VehicleServer
+from sil.vehicle.build import flight_controller
+from sil.vehicle.firmware.streams import StreamRates
+from sil.vehicle.links import FcLink
+from sil.vehicle.server import VehicleServer
 
 from conftest import PAPER
 

@@ -47,7 +47,7 @@ import tomli_w  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.ports import free_port_base  # noqa: E402
 from sil.dynamics.model import rk4_step  # noqa: E402
-from sil.inprocess import simulate  # noqa: E402
+from sil.runner.inprocess import simulate  # noqa: E402
 
 SCENARIO = ROOT / "configs" / "paper" / "strategy2-event.toml"
 
@@ -75,7 +75,7 @@ def inprocess(loaded) -> dict:
 
 
 def processes(loaded, mode: str, overrides, scenario: Path = SCENARIO) -> dict:
-    from sil.multiprocess import simulate_processes
+    from sil.runner.multiprocess import simulate_processes
     ids = [v.id for v in loaded.scenario.vehicles]
     loaded = load_scenario(scenario, overrides + [f"endpoints.base_port={free_port_base(ids)}"])
     with tempfile.TemporaryDirectory() as tmp:
@@ -171,7 +171,7 @@ def _role_means(per_process: dict) -> dict:
 def _cpf(*args) -> float:
     """Wall time of one ``cpf ...`` subprocess (cwd = the repository: its code runs)."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "runtime.cli", *args], cwd=ROOT, check=True,
+    subprocess.run([sys.executable, "-m", "cpf.cli", *args], cwd=ROOT, check=True,
                    stdout=subprocess.DEVNULL, timeout=3600)
     return time.perf_counter() - t0
 

@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for d in durations:
             out = Path(tmp) / f"run-{d:g}"
-            cmd = ["-m", "runtime.cli", "run", str(SCENARIO), "--mode", args.mode, "--quiet",
+            cmd = ["-m", "cpf.cli", "run", str(SCENARIO), "--mode", args.mode, "--quiet",
                    "--duration", repr(d), "--out", str(out)] + (["--no-plots"] if args.no_plots else [])
             rss, wall, code = peak_rss_mb(cmd)
             size = (out / "timeseries.csv").stat().st_size / 1e6 if out.exists() else 0.0

@@ -108,7 +108,7 @@ def plot(rows, out: Path, title: str) -> None:
     from matplotlib import colormaps
     from matplotlib.ticker import FuncFormatter
 
-    from sil.plots import _new_fig, _save
+    from sil.figures.plots import _new_fig, _save
     fig = _new_fig((9.0, 6.2))
     ax = fig.add_subplot()
     cmap = colormaps["tab10"]

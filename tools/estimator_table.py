@@ -3,7 +3,7 @@
     python tools/estimator_table.py                 # every section, ~3-5 min on 2 busy cores
     python tools/estimator_table.py --sections paper --jobs 1
 
-Every run is in process (sil.inprocess.simulate, sil.outputs.analyse, as ``cpf run
+Every run is in process (sil.runner.inprocess.simulate, sil.results.outputs.analyse, as ``cpf run
 --mode inprocess`` does); a row is one estimator (``coordination.estimator``):
 - ``paper``: the paper's scenario (configs/paper/strategy2-event.toml) at epsilon^2 =
   1 and 4 m, seeds 1-3, with continuous communication's formation error
@@ -49,8 +49,8 @@ def run_one(spec: tuple) -> dict:
     """(key, scenario path, seed, overrides) -> the metrics of that in-process run."""
     key, path, seed, overrides = spec
     from runtime.config import load_scenario
-    from sil.inprocess import simulate
-    from sil.outputs import analyse
+    from sil.runner.inprocess import simulate
+    from sil.results.outputs import analyse
 
     loaded = load_scenario(path, [f"run.seed={seed}", *overrides])
     result = simulate(loaded)

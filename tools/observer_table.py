@@ -5,8 +5,8 @@
                                    [--scenario configs/paper/strategy2-event.toml]
                                    [--duration S] [--json FILE]
 
-Each run is the scenario in process (sil.inprocess.simulate, metrics by
-sil.outputs.analyse, as ``cpf run --mode inprocess`` makes them) with
+Each run is the scenario in process (sil.runner.inprocess.simulate, metrics by
+sil.results.outputs.analyse, as ``cpf run --mode inprocess`` makes them) with
 ``noise.position_m`` = each level and ``observer.kind`` = each variant's observer; a
 variant ``K/estimate`` also sets ``observer.control_position = "estimate"`` (the outer
 loop's error e from the observer's position instead of the measured one). Prints a
@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from runtime.config import load_scenario  # noqa: E402
-from sil.inprocess import simulate  # noqa: E402
-from sil.outputs import analyse  # noqa: E402
+from sil.runner.inprocess import simulate  # noqa: E402
+from sil.results.outputs import analyse  # noqa: E402
 
 SCENARIO = ROOT / "configs" / "paper" / "strategy2-event.toml"
 COLUMNS = (("current_error_final_mps", "current error [m/s]", 4),

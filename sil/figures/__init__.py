@@ -1,0 +1,1 @@
+"""Figures of runs: the paper's Figs. 3-5, link events, overlays of several runs."""

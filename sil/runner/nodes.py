@@ -1,0 +1,101 @@
+"""``cpf plant | autopilot | router``: one node process, standalone or under the harness.
+
+The node sub-commands are defined here, below the command line, so that the harness's
+forked children (sil/runner/spawn.py) run them without importing ``cpf``."""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from pathlib import Path
+
+from runtime.config import load_scenario
+from runtime.errors import ConfigError
+from runtime.node_io import Stalled
+from runtime.process import Stopped, die_with_parent, install_stop_handlers
+
+
+def node_command(args) -> int:
+    install_stop_handlers()
+    if args.supervised:
+        # Ctrl-C reaches the whole process group; the harness answers it by stopping
+        # its children in order, so they ignore SIGINT and wait for its SIGTERM.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        die_with_parent()
+    loaded = load_scenario(args.scenario, args.overrides)
+    run_dir = args.run_dir or Path("runs") / f"{loaded.scenario.run.name}-field"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    loaded.scenario.check_mode(args.mode)
+    ids = {v.id for v in loaded.scenario.vehicles}
+    if args.command != "router" and args.vehicle not in ids:
+        print(f"cpf {args.command}: error: --vehicle {args.vehicle} is not in the scenario "
+              f"(vehicles: {sorted(ids)})", file=sys.stderr)
+        return 2
+    profile_dir = os.environ.get("CPF_PROFILE_DIR")  # developer aid: cProfile each node
+    if profile_dir:
+        import cProfile
+        name = args.command + (f"-{args.vehicle}" if args.command != "router" else "")
+        prof = cProfile.Profile()
+        prof.enable()
+        try:
+            return _dispatch(args, loaded, run_dir)
+        finally:
+            prof.disable()
+            prof.dump_stats(Path(profile_dir) / f"{name}.prof")
+    return _dispatch(args, loaded, run_dir)
+
+
+def _dispatch(args, loaded, run_dir) -> int:
+    try:
+        if args.command == "plant":
+            from sil.vehicle.process import main
+            return main(loaded, args.vehicle, args.mode, run_dir)
+        if args.command == "autopilot":
+            from autopilot.process import main
+            return main(loaded, args.vehicle, args.mode, run_dir)
+        from comms.router_process import main
+        return main(loaded, args.mode, run_dir)
+    except Stopped as why:
+        print(f"cpf {args.command}: stopped ({why})", file=sys.stderr)
+        return 143
+    except (Stalled, OSError, RuntimeError) as exc:  # a peer gone, a port taken, no router
+        print(f"cpf {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def add_node_parsers(sub) -> None:
+    """The ``plant``, ``autopilot`` and ``router`` sub-commands, on ``sub`` (argparse)."""
+    for role, text in (("plant", "a vehicle's SIL plant (dynamics, inner loop, sensors) "
+                                 "answering over MAVLink"),
+                       ("autopilot", "a vehicle's CPF autopilot (observer, outer loop, "
+                                     "coordinator) over MAVLink and Zenoh"),
+                       ("router", "the fleet's gamma-message router (Zenoh router mode, "
+                                  "channel model, ledger)")):
+        node = sub.add_parser(role, help=f"run {text}",
+                              description=f"Run {text} on its own, with endpoints from the "
+                                          "scenario file (field-like deployment: start every "
+                                          "process from the same file, on one host or several).")
+        node.add_argument("--scenario", type=Path, required=True, help="scenario TOML file")
+        if role != "router":
+            node.add_argument("--vehicle", type=int, required=True, help="vehicle id")
+        node.add_argument("--mode", choices=["lockstep", "realtime"], default="realtime",
+                          help="realtime (default): wall clock; lockstep: as fast as the "
+                               "peers answer, deterministic")
+        node.add_argument("--run-dir", type=Path, default=None,
+                          help="where to write logs, tlogs and raw results "
+                               "(default: runs/<name>-field)")
+        node.add_argument("--set", dest="overrides", action="append", default=[],
+                          metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+        node.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
+
+
+def main(argv: list[str]) -> int:
+    """``argv`` = ROLE and its arguments, as after ``cpf``: a forked node's entry."""
+    parser = argparse.ArgumentParser(prog="cpf")
+    add_node_parsers(parser.add_subparsers(dest="command", metavar="COMMAND"))
+    try:
+        return node_command(parser.parse_args(argv))
+    except ConfigError as exc:
+        print(f"cpf: error: {exc}", file=sys.stderr)
+        return 2

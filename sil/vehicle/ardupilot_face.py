@@ -1,0 +1,64 @@
+"""The SIL plant presenting the face of a stock ArduPilot Rover boat (profile
+"ardupilot"), written from Rover's documented behaviour so the CPF autopilot's
+ArduPilot profile is exercised end to end on real processes:
+
+- HEARTBEAT autopilot MAV_AUTOPILOT_ARDUPILOTMEGA, type MAV_TYPE_SURFACE_BOAT, Rover's
+  mode numbers (sil/vehicle/firmware/state.py modes: HOLD 4, GUIDED 15, MANUAL 0);
+- arming refused (COMMAND_ACK FAILED, STATUSTEXT "Arm: System not initialised") for
+  ``face_arm_after_s`` after boot, GUIDED refused ("Flight mode change failed") until
+  its EKF would use GPS, ``face_guided_after_s`` after boot;
+- no ODOMETRY: the state streams the companion asks for with SET_MESSAGE_INTERVAL
+  (LOCAL_POSITION_NED about the EKF origin, ATTITUDE, GLOBAL_POSITION_INT,
+  GPS_GLOBAL_ORIGIN, VFR_HUD), stamped on its own boot clock;
+- the EKF origin is where the vehicle was at boot (not the scenario's origin);
+- in GUIDED, SET_POSITION_TARGET_LOCAL_NED (body frame, mask 1511) is a speed (vx,
+  capped at WP_SPEED) and a turn rate; its time stamp is not checked (Rover does not);
+  no new target for 3 s (fixed in Rover): "target not received last 3secs,
+  stopping" and the boat stops, still in GUIDED, until targets come again;
+- the companion-heartbeat and setpoint failsafes of our own profile are off.
+"""
+from __future__ import annotations
+
+from runtime.signals import Setpoint
+
+ARM_REFUSED = "Arm: System not initialised"
+MODE_REFUSED = "Flight mode change failed"
+GUIDED_TIMEOUT_S = 3.0
+TIMEOUT_TEXT = "target not received last 3secs, stopping"
+
+
+class ArdupilotFace:
+    def __init__(self, cfg, boot_s):
+        """``cfg``: the scenario's [ardupilot] section; ``boot_s()``: seconds since boot."""
+        self.cfg, self.boot_s = cfg, boot_s
+        self.last_target_s: float | None = None   # sim time of the last accepted target
+        self.stopped = False
+        self._last_stamp_us = -1
+
+    def arm_refusal(self) -> str | None:
+        return ARM_REFUSED if self.boot_s() < self.cfg.face_arm_after_s else None
+
+    def mode_refusal(self, mode_name: str) -> str | None:
+        if mode_name == "GUIDED" and self.boot_s() < self.cfg.face_guided_after_s:
+            return MODE_REFUSED
+        return None
+
+    def target(self, sp: Setpoint, now_us: int, wp_speed: float) -> Setpoint:
+        """A GUIDED target as Rover reads it: stamped on arrival (later ones of the same
+        step 1 us apart, so the newest wins), speed capped at ``wp_speed``."""
+        u = max(-wp_speed, min(wp_speed, sp.surge_mps))
+        self._last_stamp_us = max(now_us, self._last_stamp_us + 1)
+        return Setpoint(self._last_stamp_us, u, sp.yaw_rate_rps)
+
+    def on_target(self, now_s: float) -> None:
+        self.last_target_s = now_s
+        self.stopped = False
+
+    def timed_out(self, now_s: float, guided: bool) -> bool:
+        """True once per stop: no target for GUIDED_TIMEOUT_S while in GUIDED."""
+        if not guided or self.last_target_s is None or self.stopped:
+            return False
+        if now_s - self.last_target_s > GUIDED_TIMEOUT_S:
+            self.stopped = True
+            return True
+        return False

@@ -1,0 +1,234 @@
+"""The flight controller's MAVLink services: commands, parameters, mission, streams.
+
+Wiring only (docs/design.md section 3): typed requests from comms/mavlink_vehicle.py go
+to the FlightController (sil/vehicle/flight_controller.py) and the mission store; every
+answer is a packet for the link the request came on. Events of the state machine
+(arming, mode changes, failsafes, refusals) become STATUSTEXT on every link.
+
+Links are named: "companion" (the CPF autopilot) and "gcs" (a ground station).
+"""
+from __future__ import annotations
+
+import math
+
+from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
+                                   CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
+                                   CMD_SET_MESSAGE_INTERVAL, CMD_SHUTDOWN, MISSION_FRAMES,
+                                   MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
+                                   MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
+                                   Command, FtpRequest, MissionRequest, NamedValue, ParamRequest,
+                                   StreamRequest, VehicleCodec)
+from sil.vehicle.firmware.mission import MissionStore
+from sil.vehicle.firmware.state import Mode
+from sil.vehicle.firmware.streams import MAX_RATE_HZ, StreamRates
+from sil.vehicle.flight_controller import TELEMETRY_PARAMS, FlightController
+
+MAX_NAMES = 16          # distinct NAMED_VALUE_FLOAT names kept for forwarding
+_SEVERITY = {"failsafe": "critical", "refused": "warning", "failsafe_cleared": "notice"}
+
+
+class VehicleServer:
+    """Answers requests; ``packets`` gathers what to send, per link, until taken."""
+
+    def __init__(self, fc: FlightController, codecs: dict[str, VehicleCodec],
+                 rates: dict[str, StreamRates], on_params=None, wall=None):
+        """``wall()``: the wall clock [s], for the mission protocol's timeout (sim time
+        stands still before a run starts, while a companion uploads)."""
+        self.fc, self.codecs, self.rates = fc, codecs, rates
+        self.mission = MissionStore()
+        self.wall = wall if wall is not None else (lambda: 0.0)
+        self.on_params = on_params          # called after an accepted PARAM_SET
+        self.gate = None                    # an ArduPilot face (sil/vehicle/ardupilot_face.py): refusals
+        self.out: dict[str, list[bytes]] = {name: [] for name in codecs}
+        self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
+        self._announced = 0
+        self.named_values: dict = {}   # the companion's newest NAMED_VALUE_FLOAT per name
+        self.refused_commands = 0
+        # sim time [s] of an accepted MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 2): the
+        # plant's loop then ends (sil/vehicle/process.py); None while running
+        self.shutdown_at: float | None = None
+
+    # ---- what goes out ------------------------------------------------------------
+
+    def take(self, link: str) -> list[bytes]:
+        self.announce()
+        out, self.out[link] = self.out[link], []
+        return out
+
+    def announce(self) -> None:
+        """STATUSTEXT for every state-machine event not yet announced, on every link."""
+        events = self.fc.state.events
+        for ev in events[self._announced:]:
+            for name, codec in self.codecs.items():
+                self.out[name].append(codec.statustext(_SEVERITY.get(ev.kind, "info"), ev.text))
+        self._announced = len(events)
+
+    def say(self, link: str, severity: str, text: str) -> None:
+        self.out[link].append(self.codecs[link].statustext(severity, text))
+
+    # ---- requests -----------------------------------------------------------------
+
+    def handle(self, link: str, request, source: tuple[int, int], t_s: float) -> None:
+        """One typed request from ``source`` (system, component) on ``link``."""
+        if isinstance(request, Command):
+            self._command(link, request, source, t_s)
+        elif isinstance(request, ParamRequest):
+            self._param(link, request, source, t_s)
+        elif isinstance(request, MissionRequest):
+            self._mission(link, request, source, t_s)
+        elif isinstance(request, FtpRequest):
+            self.out[link].append(self.codecs[link].ftp_nak(request, source))
+        elif isinstance(request, NamedValue):
+            if link == "companion" and "gcs" in self.codecs and math.isfinite(request.value) \
+                    and (request.name in self.named_values or len(self.named_values) < MAX_NAMES):
+                self.named_values[request.name] = request    # the newest, for a GCS
+        elif isinstance(request, StreamRequest):
+            for name in request.names:
+                self.rates[link].set_rate(name, min(request.rate_hz, MAX_RATE_HZ))
+
+    def _ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
+        codec = self.codecs[link]
+        if result != "accepted":   # the reason first, then the ACK (as ArduPilot orders them)
+            self.refused_commands += 1
+            if text:
+                self.say(link, "warning", text)
+        self.out[link].append(codec.command_ack(command, result, source))
+
+    def _command(self, link: str, cmd: Command, source, t_s: float) -> None:
+        p, state = cmd.params, self.fc.state
+        if cmd.command == CMD_ARM_DISARM:
+            if p[0] not in (0.0, 1.0):
+                return self._ack(link, cmd.command, "denied", source, f"Arm: param1 {p[0]:g} not 0/1")
+            why = self.gate.arm_refusal() if self.gate is not None and p[0] == 1.0 else None
+            if why is not None:
+                return self._ack(link, cmd.command, "failed", source, why)
+            out = state.arm(t_s) if p[0] == 1.0 else state.disarm(t_s)
+            return self._ack(link, cmd.command, out.result.value, source)
+        if cmd.command in (CMD_DO_SET_MODE, MSG_SET_MODE):
+            return self._set_mode(link, cmd, source, t_s)
+        if cmd.command == CMD_SHUTDOWN:   # param1: 1 reboot, 2 shut down, 3 bootloader
+            if p[0] != 2.0:
+                return self._ack(link, cmd.command, "denied", source,
+                                 f"Reboot/shutdown: param1 {p[0]:g}: only 2 (shut down) served")
+            if state.armed:   # as ArduPilot: never while armed
+                return self._ack(link, cmd.command, "denied", source,
+                                 "Shutdown refused: vehicle armed (disarm first)")
+            if self.shutdown_at is None:
+                self.shutdown_at = t_s
+                for name in self.codecs:
+                    self.say(name, "info", "Shutting down")
+            return self._ack(link, cmd.command, "accepted", source)
+        if cmd.command == CMD_SET_MESSAGE_INTERVAL:
+            name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
+            if name is None or not math.isfinite(p[1]) or (p[1] != -1 and p[1] < 0):
+                return self._ack(link, cmd.command, "denied", source,
+                                 f"Interval: message {p[0]:g} not streamed")
+            hz = 0.0 if p[1] == -1 else (-1.0 if p[1] == 0 else 1e6 / p[1])   # [us] -> [Hz]
+            if hz > MAX_RATE_HZ:
+                return self._ack(link, cmd.command, "denied", source, "Interval: faster than 50 Hz")
+            self.rates[link].set_rate(name, hz)
+            return self._ack(link, cmd.command, "accepted", source)
+        if cmd.command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES, CMD_GET_HOME_POSITION):
+            one_shot = {CMD_REQUEST_CAPABILITIES: "AUTOPILOT_VERSION",
+                        CMD_GET_HOME_POSITION: "HOME_POSITION"}
+            name = one_shot.get(cmd.command) or \
+                (REQUESTABLE_IDS.get(int(p[0])) if math.isfinite(p[0]) else None)
+            if name is None:
+                return self._ack(link, cmd.command, "denied", source,
+                                 f"Request: message {p[0]:g} unknown")
+            self._ack(link, cmd.command, "accepted", source)
+            self.requested[link].append(name)
+            return None
+        return self._ack(link, cmd.command, "unsupported", source,
+                         f"Command {cmd.command} unsupported")
+
+    def _set_mode(self, link: str, cmd: Command, source, t_s: float) -> None:
+        base, custom = cmd.params[0], cmd.params[1]
+        name = None
+        if math.isfinite(base) and math.isfinite(custom) and int(base) & MODE_FLAG_CUSTOM \
+                and custom == int(custom):
+            name = self.codecs[link].mode_named(int(custom))
+        if name is None:
+            return self._ack(link, cmd.command, "denied", source,
+                             f"Mode {custom:g} unknown (base {base:g})")
+        why = self.gate.mode_refusal(name) if self.gate is not None else None
+        if why is not None:
+            return self._ack(link, cmd.command, "failed", source, why)
+        out = self.fc.state.set_mode(Mode[name], t_s)
+        return self._ack(link, cmd.command, out.result.value, source)
+
+    def _param(self, link: str, req: ParamRequest, source, t_s: float) -> None:
+        table, codec = self.fc.params, self.codecs[link]
+        if req.kind == "list":
+            self.out[link] += [self._param_value(codec, n) for n in table.names()]
+            return
+        if req.kind == "read":
+            name = req.name if req.index < 0 else (
+                table.names()[req.index] if req.index < len(table) else None)
+            if name is None or name not in table.names():
+                return self.say(link, "warning", f"Param {req.name or req.index} unknown")
+            self.out[link].append(self._param_value(codec, name))
+            return
+        result = table.set(req.name, req.value, t_s, f"{link}:{source[0]}/{source[1]}")
+        if not result.ok:
+            self.say(link, "warning", result.text)
+            if req.name in table.names():   # the GCS learns the value did not change
+                self.out[link].append(self._param_value(codec, req.name))
+            return
+        self.fc.apply_params()
+        if req.name in TELEMETRY_PARAMS and "gcs" in self.rates:   # the GCS link's defaults
+            self.rates["gcs"].set_default(TELEMETRY_PARAMS[req.name], result.value)
+        if self.on_params is not None:
+            self.on_params()
+        for name in self.codecs:   # every link sees the new value (as ArduPilot does)
+            self.out[name].append(self._param_value(self.codecs[name], req.name))
+
+    def _param_value(self, codec: VehicleCodec, name: str) -> bytes:
+        table = self.fc.params
+        return codec.param_value(name, table.get(name), table.spec(name).kind, len(table),
+                                 table.index(name))
+
+    def _mission(self, link: str, req: MissionRequest, source, t_s: float) -> None:
+        codec, store = self.codecs[link], self.mission
+        if req.mission_type != MISSION_TYPE_MISSION:
+            if req.kind in ("list", "count"):
+                self.out[link].append(codec.mission_ack("unsupported", source, req.mission_type))
+            return
+        if req.kind == "list":
+            self.out[link].append(codec.mission_count(len(store.items), source))
+        elif req.kind == "item":
+            item = store.item(req.seq)
+            if item is None:
+                self.out[link].append(codec.mission_ack("invalid_sequence", source))
+            else:
+                self.out[link].append(codec.mission_item(req.seq, len(store.items), *item,
+                                                         target=source, legacy=req.legacy))
+        elif req.kind == "count":
+            self._mission_reply(link, store.begin_upload(req.count, link, self.wall()), source)
+        elif req.kind == "upload_item":
+            frame, command, x, y, z = req.item
+            if not store.uploading(link):
+                return
+            if frame not in MISSION_FRAMES or command != MISSION_ITEM_WAYPOINT:
+                store.abort(link)
+                self.out[link].append(codec.mission_ack("unsupported", source))
+                return self.say(link, "warning", "Mission: only waypoints in a global frame")
+            if not (math.isfinite(z) and abs(x) <= 900_000_000 and abs(y) <= 1_800_000_000):
+                store.abort(link)
+                self.out[link].append(codec.mission_ack("error", source))
+                return None
+            reply = store.upload_item(req.seq, (int(x), int(y), float(z)), link, self.wall())
+            if reply is not None:
+                self._mission_reply(link, reply, source)
+        elif req.kind == "clear":
+            store.clear()
+            self.out[link].append(codec.mission_ack("accepted", source))
+
+    def _mission_reply(self, link: str, reply, source) -> None:
+        codec = self.codecs[link]
+        if reply.kind == "request":
+            self.out[link].append(codec.mission_request_int(reply.seq, source))
+        else:
+            self.out[link].append(codec.mission_ack(reply.result, source))
+            if reply.result == "accepted":
+                self.say(link, "info", f"Mission: {len(self.mission.items)} items stored")

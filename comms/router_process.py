@@ -5,6 +5,11 @@ when. The ledger (``router.jsonl``) and counters go to the run directory at the 
 The router also decides when a run until the path end ends (docs/design.md section 5):
 in lockstep by END marks (comms/router.py), in real time by a STOP message to every
 vehicle once every vehicle not lost has reported its target at the path's end.
+
+The life cycle is the one every node shares (runtime/node.py). The router's lockstep
+tick k is the fleet's barrier: done when every vehicle has said READY(k+1); its work
+happens as payloads (on Zenoh's thread) and marks (on this one) arrive. Its real-time
+tick is one turn of the delivery loop: take what came, deliver what is due.
 """
 from __future__ import annotations
 
@@ -24,13 +29,12 @@ from comms.messages import LOST, ROUTER_ID, STOP, DecodeError, GammaMessage, enc
 from comms.router import RouterCore
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
-from runtime.endpoints import autopilot_clock_address, router_clock_address, router_endpoint
-from runtime.node_io import Stalled, cpu_times
 from comms.zenoh_auth import credentials_dir, router_auth
-from runtime.process import Stopped, mark_ready, settle_heap
+from runtime.endpoints import autopilot_clock_address, router_clock_address, router_endpoint
+from runtime.node import Node
+from runtime.node_io import cpu_times
 from runtime.run_end import RunEnd
 
-STALL_S = 30.0
 LEDGER_TICKS = 1000          # router.jsonl grows by batches of about this many ticks
 REALTIME_LEDGER_LAG_S = 10.0  # real time: a copy may reach the router this late
 PROGRESS_S = 0.5   # progress.json at most this often (wall clock)
@@ -39,10 +43,11 @@ PROGRESS_S = 0.5   # progress.json at most this often (wall clock)
 END_LINGER_S = 0.5
 
 
-class RouterProcess:
+class RouterProcess(Node):
     def __init__(self, loaded: LoadedScenario, run_dir, mode: str = "lockstep"):
         scn = loaded.scenario
         self.run_dir = run_dir
+        self.name = self.ready_name = "router"
         self.ids = sorted(v.id for v in scn.vehicles)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
         self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
@@ -76,101 +81,140 @@ class RouterProcess:
         self.lock = threading.Lock()   # the core and the ledger: main thread and Zenoh's
         self.lost_events: list[dict] = []
         self.last_progress = 0.0
+        self.done = threading.Event()   # lockstep: the core says the run has ended
+        self.progress = 0               # lockstep: releases so far (the watchdog's sign of life)
+        self.loop_cpu_s: float | None = None
+        self.t0 = 0.0                   # real time: the router's clock starts here
+        self.turn = -1                  # real time: delivery-loop turns
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
 
-    def run_lockstep(self) -> None:
-        """Gamma payloads are handled on Zenoh's thread as they arrive
-        (``handle_in_callbacks``), READY marks on this thread from the clock socket;
-        one lock keeps the core single-threaded. Whichever completes tick k sends
-        what it releases: copies on Zenoh, RELEASE marks on UDP."""
-        self.cpu0 = cpu_times()
-        done = threading.Event()
-        lock = self.lock
-        progress = [time.monotonic()]
+    # ---- lockstep hooks (runtime/node.py) ---------------------------------------------
 
-        def send(release) -> None:
-            for dst, out in release.data:
-                self.link.deliver(dst, out)
-            for dst, mark in release.marks:
-                self.clock.send_to(encode_mark(mark), self.clock_peers[dst])
-            progress[0] = time.monotonic()
-            self.stream_ledger(0)
-            if self.core.ended():
-                done.set()
-
+    def begin_lockstep(self) -> None:
+        """Gamma payloads are handled on Zenoh's thread as they arrive; one lock keeps
+        the core single-threaded with the marks handled on this thread."""
         def on_item(item) -> None:   # Zenoh's thread
-            with lock:
+            with self.lock:
                 if isinstance(item, Truth):
-                    send(self.core.on_truth(item.vehicle_id, item.payload))
+                    self.send(self.core.on_truth(item.vehicle_id, item.payload))
                 else:
-                    send(self.core.on_payload(*item))
-
+                    self.send(self.core.on_payload(*item))
         self.link.handle_in_callbacks(on_item)
-        quiet_since = None
-        while True:
-            if done.is_set():   # a fixed duration: the vehicles wait for no mark after it
-                if not self.until_path_end:
-                    break
-                quiet_since = quiet_since or time.monotonic()
-                if time.monotonic() - quiet_since > END_LINGER_S:
-                    break
-            with lock:
-                self.report_progress()
-            for datagram, address in self.clock.recv_from(0.1 if done.is_set() else 0.5):
-                try:
-                    mark = decode_mark(datagram)
-                except DecodeError as exc:
-                    self.clock_rejected[exc.reason] += 1
-                    continue
-                if mark.kind != READY or mark.vehicle_id not in self.clock_peers:
-                    self.clock_rejected["not_a_vehicle_ready"] += 1
-                    continue
-                if self.clock_sources.get(address) != mark.vehicle_id:
-                    self.clock_rejected["wrong_address"] += 1
-                    continue
-                with lock:
-                    send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count, mark.arrived))
-                if done.is_set():   # a vehicle's READY after the end: it may have lost END
-                    quiet_since = time.monotonic()
-            if self.link.handler_error is not None:
-                raise self.link.handler_error
-            if not done.is_set() and time.monotonic() - progress[0] > STALL_S:
-                limit = self.end.limit()
-                missing = [i for i in self.ids if self.core.ready.get(i, -1) < limit]
-                raise Stalled(f"router: vehicles {missing} silent for {STALL_S:.0f} s")
-        with lock:
-            self.end_summary = self.end.summary(self.dt_us)
-        cpu1 = cpu_times()
-        self.loop_cpu_s = cpu1["user_s"] + cpu1["sys_s"] - self.cpu0["user_s"] - self.cpu0["sys_s"]
 
-    def run_realtime(self) -> None:
-        """Deliver each copy when the router's clock reaches receipt time + delay."""
-        t0 = time.monotonic()
-        channel = self.core.channel
-        if self.core.positions_needed:
-            channel.positions = self.realtime_positions
-        while not self.core.all_ready(self.n_ticks, excluding=self.lost):
-            if self.until_path_end and self.all_arrived():
-                self.stop_vehicles(time.monotonic() - t0)
-                break
-            now_us = round((time.monotonic() - t0) * 1e6)
-            due = channel.next_due_us()
-            wait_s = 0.2 if due is None else min(0.2, max(0.0, (due - now_us) * 1e-6))
-            for item in self.link.receive(wait_s):
-                if isinstance(item, Truth):
-                    self.core.on_truth(item.vehicle_id, item.payload, realtime=True)
-                else:
-                    self.heard[item[0]] = time.monotonic()
-                    self.core.on_payload(*item, round((time.monotonic() - t0) * 1e6))
-            self.watch_silence(time.monotonic() - t0)
+    def send(self, release) -> None:
+        """What a payload or mark released: copies on Zenoh, RELEASE / END marks on UDP."""
+        for dst, out in release.data:
+            self.link.deliver(dst, out)
+        for dst, mark in release.marks:
+            self.clock.send_to(encode_mark(mark), self.clock_peers[dst])
+        self.progress += 1
+        self.stream_ledger(0)
+        if self.core.ended():
+            self.done.set()
+
+    def running(self, k: int) -> bool:
+        return not self.done.is_set()
+
+    def due(self, k: int) -> bool:
+        """Tick k is complete: every vehicle has said READY(k+1) (or the run ended)."""
+        with self.lock:
+            ready = self.core.ready
+            return self.done.is_set() or (len(ready) == len(self.ids) and min(ready.values()) > k)
+
+    def awaiting(self, k: int) -> str:
+        with self.lock:
+            missing = [i for i in self.ids if self.core.ready.get(i, -1) <= k]
+        return f"READY({k + 1}) from vehicles {missing}"
+
+    def inputs(self, k: int) -> bool:
+        """The vehicles' READY marks (0.5 s at most); True if anything was released
+        since the last call (a payload on Zenoh's thread counts)."""
+        before = self.progress
+        with self.lock:
             self.report_progress()
-            self.stream_ledger(round(REALTIME_LEDGER_LAG_S * 1e6 / self.dt_us))
-            now_us = round((time.monotonic() - t0) * 1e6)
-            while (due := channel.next_due_us()) is not None and due <= now_us:
-                self.lateness_s.append((now_us - due) * 1e-6)
-                for dst, out in channel.release(due, now_us * 1e-6):
-                    self.link.deliver(dst, out)
+        self.take_marks(0.5)
+        if self.link.handler_error is not None:
+            raise self.link.handler_error
+        return self.progress != before
+
+    def take_marks(self, timeout_s: float) -> bool:
+        """READY marks from the clock socket, each checked (form, kind, sender's address)
+        before the core sees it; True if one was taken."""
+        took = False
+        for datagram, address in self.clock.recv_from(timeout_s):
+            try:
+                mark = decode_mark(datagram)
+            except DecodeError as exc:
+                self.clock_rejected[exc.reason] += 1
+                continue
+            if mark.kind != READY or mark.vehicle_id not in self.clock_peers:
+                self.clock_rejected["not_a_vehicle_ready"] += 1
+                continue
+            if self.clock_sources.get(address) != mark.vehicle_id:
+                self.clock_rejected["wrong_address"] += 1
+                continue
+            with self.lock:
+                self.send(self.core.on_ready(mark.vehicle_id, mark.tick, mark.count, mark.arrived))
+            took = True
+        return took
+
+    def step(self, k: int) -> None:
+        """Nothing more: tick k's releases went out as its marks and payloads came."""
+
+    def finish_lockstep(self) -> None:
+        """A run until the path end: answer repeated READYs (a vehicle that lost END
+        re-sends at 0.2 s) until the clock socket has been quiet END_LINGER_S."""
+        if self.until_path_end:
+            quiet_since = time.monotonic()
+            while time.monotonic() - quiet_since <= END_LINGER_S:
+                if self.take_marks(0.1):
+                    quiet_since = time.monotonic()
+        with self.lock:
+            self.end_summary = self.end.summary(self.dt_us)
+
+    # ---- real-time hooks ---------------------------------------------------------------
+
+    def begin_realtime(self) -> None:
+        self.t0 = time.monotonic()
+        if self.core.positions_needed:
+            self.core.channel.positions = self.realtime_positions
+
+    def next_tick(self) -> int | None:
+        """One turn of the delivery loop: wait for what comes until the next copy is due
+        (at most 0.2 s) and take it; None once every vehicle not lost has run its last
+        tick, or (a run until the path end) every target has arrived: then STOP."""
+        if self.core.all_ready(self.n_ticks, excluding=self.lost):
+            return None
+        if self.until_path_end and self.all_arrived():
+            self.stop_vehicles(time.monotonic() - self.t0)
+            return None
+        channel = self.core.channel
+        now_us = round((time.monotonic() - self.t0) * 1e6)
+        due = channel.next_due_us()
+        wait_s = 0.2 if due is None else min(0.2, max(0.0, (due - now_us) * 1e-6))
+        for item in self.link.receive(wait_s):
+            if isinstance(item, Truth):
+                self.core.on_truth(item.vehicle_id, item.payload, realtime=True)
+            else:
+                self.heard[item[0]] = time.monotonic()
+                self.core.on_payload(*item, round((time.monotonic() - self.t0) * 1e6))
+        self.turn += 1
+        return self.turn
+
+    def realtime_step(self, turn: int) -> None:
+        """Silent vehicles, progress, the ledger, then every copy due by now."""
+        channel = self.core.channel
+        self.watch_silence(time.monotonic() - self.t0)
+        self.report_progress()
+        self.stream_ledger(round(REALTIME_LEDGER_LAG_S * 1e6 / self.dt_us))
+        now_us = round((time.monotonic() - self.t0) * 1e6)
+        while (due := channel.next_due_us()) is not None and due <= now_us:
+            self.lateness_s.append((now_us - due) * 1e-6)
+            for dst, out in channel.release(due, now_us * 1e-6):
+                self.link.deliver(dst, out)
+
+    def finish_realtime(self) -> None:
         if self.end_summary is None:   # every vehicle not lost reached the last tick
             last = min((self.core.ready.get(i, 0) for i in self.ids if i not in self.lost),
                        default=self.n_ticks) - 1
@@ -243,7 +287,8 @@ class RouterProcess:
         if self.clock is not None:
             self.clock.close()
 
-    def finish(self) -> None:
+    def report(self, loop: dict | None) -> None:
+        """The ledger's rest to router.jsonl, the counters to raw/router.json."""
         run_dir = Path(self.run_dir)
         with self.lock:   # lockstep: Zenoh's thread may still be handing in payloads
             self.ledger.write(self.core.channel.take_settled(math.inf))
@@ -252,23 +297,8 @@ class RouterProcess:
         stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
-                     loop_cpu_s=getattr(self, 'loop_cpu_s', None), end=self.end_summary,
+                     loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)
         raw = run_dir / "raw"
         raw.mkdir(parents=True, exist_ok=True)
         (raw / "router.json").write_text(json.dumps(stats, indent=1, sort_keys=True))
-
-
-def main(loaded: LoadedScenario, mode: str, run_dir) -> int:
-    proc = RouterProcess(loaded, run_dir, mode)
-    try:
-        settle_heap()
-        mark_ready(run_dir, "router")
-        proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
-        proc.finish()
-    except Stopped:
-        proc.finish()   # the ledger so far, for the harness to keep
-        raise
-    finally:
-        proc.close()
-    return 0

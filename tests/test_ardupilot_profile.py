@@ -1,6 +1,6 @@
 """Issue 9: the CPF autopilot drives stock ArduPilot Rover boats (profile "ardupilot").
 
-Three plants present ArduPilot Rover's face (sil/vehicle/ardupilot_face.py: arming and GUIDED
+Three plants present ArduPilot Rover's face (sil/vehicle/faces/ardupilot.py: arming and GUIDED
 refused while they boot, no ODOMETRY, state streams on their own boot clock, an EKF
 origin of their own, Rover's 3 s GUIDED timeout); three autopilots in that profile and
 the router, in real time. Boot delays are shortened (2 s / 4 s instead of 25 s / 45 s)

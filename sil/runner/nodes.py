@@ -17,51 +17,56 @@ from runtime.process import Stopped, die_with_parent, install_stop_handlers
 
 
 def node_command(args) -> int:
+    """Exit status: 0 done, 2 bad input (nothing started), 1 a failure while running,
+    143 stopped (SIGTERM or SIGINT at any instant, the scenario's loading included)."""
     install_stop_handlers()
-    if args.supervised:
-        # Ctrl-C reaches the whole process group; the harness answers it by stopping
-        # its children in order, so they ignore SIGINT and wait for its SIGTERM.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        die_with_parent()
-    loaded = load_scenario(args.scenario, args.overrides)
-    run_dir = args.run_dir or Path("runs") / f"{loaded.scenario.run.name}-field"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    loaded.scenario.check_mode(args.mode)
-    ids = {v.id for v in loaded.scenario.vehicles}
-    if args.command != "router" and args.vehicle not in ids:
-        print(f"cpf {args.command}: error: --vehicle {args.vehicle} is not in the scenario "
-              f"(vehicles: {sorted(ids)})", file=sys.stderr)
-        return 2
-    profile_dir = os.environ.get("CPF_PROFILE_DIR")  # developer aid: cProfile each node
-    if profile_dir:
+    try:
+        if args.supervised:
+            # Ctrl-C reaches the whole process group; the harness answers it by stopping
+            # its children in order, so they ignore SIGINT and wait for its SIGTERM.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            die_with_parent()
+        loaded = load_scenario(args.scenario, args.overrides)
+        run_dir = args.run_dir or Path("runs") / f"{loaded.scenario.run.name}-field"
+        loaded.scenario.check_mode(args.mode)
+        ids = {v.id for v in loaded.scenario.vehicles}
+        if args.command != "router" and args.vehicle not in ids:
+            print(f"cpf {args.command}: error: --vehicle {args.vehicle} is not in the scenario "
+                  f"(vehicles: {sorted(ids)})", file=sys.stderr)
+            return 2
+        run_dir.mkdir(parents=True, exist_ok=True)
+        profile_dir = os.environ.get("CPF_PROFILE_DIR")  # developer aid: cProfile each node
+        if not profile_dir:
+            return _run_node(args, loaded, run_dir)
         import cProfile
         name = args.command + (f"-{args.vehicle}" if args.command != "router" else "")
         prof = cProfile.Profile()
         prof.enable()
         try:
-            return _dispatch(args, loaded, run_dir)
+            return _run_node(args, loaded, run_dir)
         finally:
             prof.disable()
             prof.dump_stats(Path(profile_dir) / f"{name}.prof")
-    return _dispatch(args, loaded, run_dir)
-
-
-def _dispatch(args, loaded, run_dir) -> int:
-    try:
-        if args.command == "plant":
-            from sil.vehicle.process import main
-            return main(loaded, args.vehicle, args.mode, run_dir)
-        if args.command == "autopilot":
-            from autopilot.process import main
-            return main(loaded, args.vehicle, args.mode, run_dir)
-        from comms.router_process import main
-        return main(loaded, args.mode, run_dir)
     except Stopped as why:
         print(f"cpf {args.command}: stopped ({why})", file=sys.stderr)
         return 143
     except (Stalled, OSError, RuntimeError) as exc:  # a peer gone, a port taken, no router
         print(f"cpf {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def _run_node(args, loaded, run_dir) -> int:
+    """The role's node, through its life cycle (runtime/node.py)."""
+    if args.command == "plant":
+        from sil.vehicle.process import PlantProcess
+        node = PlantProcess(loaded, args.vehicle, run_dir, args.mode)
+    elif args.command == "autopilot":
+        from autopilot.process import AutopilotProcess
+        node = AutopilotProcess(loaded, args.vehicle, run_dir, args.mode)
+    else:
+        from comms.router_process import RouterProcess
+        node = RouterProcess(loaded, run_dir, args.mode)
+    return node.run(args.mode)
 
 
 def add_node_parsers(sub) -> None:

@@ -7,6 +7,10 @@ GUIDED setpoints that pass the guard, holds on a failsafe, and serves commands,
 parameters, the mission and telemetry on its links (sil/vehicle/server.py,
 sil/vehicle/links.py): the companion link and, with ``endpoints.gcs``, a ground station.
 
+The life cycle is the one every node shares (runtime/node.py); the vehicle's step is
+sil/vehicle/step.py, the same in-process mode runs; what the profile changes is its face
+(sil/vehicle/faces/).
+
 Lockstep: integrate [t_k, t_k+1] when setpoint k arrives, then send measurement k+1
 (truth row k is written then, so rows stop at the last tick integrated). The loop ends
 on the autopilot's end-of-run setpoint (stamped t_n, a fixed duration) or on an
@@ -28,6 +32,7 @@ import time
 from pathlib import Path
 
 from comms.build import uses_distance
+from comms.link_signing import link_signing
 from comms.mavlink_codec import PLANT_COMPONENT
 from comms.mavlink_udp import TlogWriter, UdpEndpoint
 from comms.mavlink_vehicle import VehicleCodec, parse_request, request_target
@@ -37,29 +42,30 @@ from comms.zenoh_bus import TruthPublisher
 from runtime.clock import FixedRateLoop
 from runtime.config import LoadedScenario
 from runtime.endpoints import autopilot_address, gcs_address, plant_address, router_endpoint
-from runtime.node_io import RowLog, Stalled, cpu_times
-from runtime.process import Stopped, mark_ready, raise_priority, settle_heap
+from runtime.node import Node
+from runtime.node_io import RowLog
 from runtime.signals import Setpoint
-from sil.vehicle.ardupilot_face import TIMEOUT_TEXT, ArdupilotFace
 from sil.vehicle.build import flight_controller, plant_node
+from sil.vehicle.faces import face_for
 from sil.vehicle.firmware.streams import StreamRates
 from sil.vehicle.flight_controller import TELEMETRY_PARAMS
 from sil.vehicle.links import FcLink
-from comms.link_signing import link_signing
 from sil.vehicle.server import VehicleServer
+from sil.vehicle.step import VehicleStep
 from sil.vehicle.telemetry import TelemetryMaker
 
 RESEND_S = 0.05   # re-send the last measurement after this much silence (lockstep)
-STALL_S = 30.0    # give up after this long without progress
 GCS_POLL_S = 0.01  # lockstep: look at the ground-station link this often (wall clock)
 FORWARD_S = 0.5    # companion NAMED_VALUE_FLOATs forwarded to the GCS at most this often
 
 
-class PlantProcess:
+class PlantProcess(Node):
     def __init__(self, loaded: LoadedScenario, vehicle_id: int, run_dir, mode: str = "lockstep"):
         scn = loaded.scenario
-        self.vid, self.run_dir, self.mode = vehicle_id, run_dir, mode
+        self.vid, self.run_dir = vehicle_id, run_dir
+        self.name, self.ready_name = f"plant {vehicle_id}", f"plant-{vehicle_id}"
         self.node = plant_node(loaded, vehicle_id)
+        self.period_s = self.node.dt            # real time: one plant step
         self.base_gains, self.base_params = self.node.gains, self.node.params
         self.fc = flight_controller(loaded, vehicle_id)
         self.dt_us = round(1e6 / scn.run.control_rate_hz)
@@ -70,9 +76,10 @@ class PlantProcess:
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
         vtype = scn.mavlink.vehicle_type
         self.boot_t0 = time.monotonic()          # the flight controller's boot clock
-        stock = next(v for v in scn.vehicles if v.id == vehicle_id).profile == "ardupilot"
-        self.face = ArdupilotFace(scn.ardupilot, lambda: time.monotonic() - self.boot_t0) \
-            if stock else None
+        profile = next(v for v in scn.vehicles if v.id == vehicle_id).profile
+        self.face = face_for(profile)(scn.ardupilot, lambda: time.monotonic() - self.boot_t0)
+        self.vehicle = VehicleStep(self.node, self.fc, self.face)
+        stock = self.face.codec_stock
         (run_dir / "mavlink").mkdir(parents=True, exist_ok=True)
         self.tlog = TlogWriter(run_dir / "mavlink" / f"fc-{vehicle_id}.tlog",
                                scn.mavlink.tlog_epoch_s * 1_000_000)
@@ -91,25 +98,26 @@ class PlantProcess:
                 UdpEndpoint(scn.endpoints.plant_host, 0, *gcs, tap=self.tlog, tap_clock=sim_us),
                 VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=gcs,
                 **signing.get("gcs", {}))
-        rates = {"companion": StreamRates({"HEARTBEAT": 1.0} if stock else {}),
+        rates = {"companion": StreamRates(dict(self.face.companion_rates)),
                  "gcs": StreamRates({msg: self.fc.params.get(p) for p, msg in TELEMETRY_PARAMS.items()})}
         self.server = VehicleServer(self.fc, {n: link.codec for n, link in self.links.items()},
                                     {n: rates[n] for n in self.links}, on_params=self.apply_params,
                                     wall=time.monotonic)
         self.server.gate = self.face
         self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m,
-                                        self.boot_us if stock else None)
+                                        self.face.telemetry_clock(self.boot_us))
         self.truth = RowLog(run_dir, f"plant-{vehicle_id}")   # (tick, *true state)
         # distance-dependent delays: the router needs this plant's true position
         self.truth_pub = TruthPublisher(
             scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
             auth=node_auth(loaded, run_dir, f"plant-{vehicle_id}")) if uses_distance(scn) else None
+        self.pending: dict[int, Setpoint] = {}   # lockstep: setpoint k, once it came
+        self.clock: FixedRateLoop | None = None  # real time: the plant-rate pacing
+        self.rt_step = -1
         self.last_packet = b""
         self.last_gcs_poll = 0.0
-        self.last_resent_heartbeat = 0.0
         self.last_forward = 0.0
         self.shown_failsafe: str | None = None
-        self.loaded_bring_up_s = scn.ardupilot.bring_up_timeout_s
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
 
     # ---- wiring to the flight controller -------------------------------------------
@@ -154,22 +162,6 @@ class PlantProcess:
         for packet in self.server.take(link.name):
             link.send(packet)
 
-    def accept(self, sp: Setpoint) -> None:
-        face = self.face
-        if face is not None:   # a Rover target: stamped on arrival, speed capped
-            sp = face.target(sp, self.node.t_us, self.fc.params.get("WP_SPEED"))
-        reason = self.fc.accept(sp, self.now_s())
-        if reason is not None:
-            self.fc.drops[reason] = self.fc.drops.get(reason, 0) + 1
-        elif face is not None:
-            face.on_target(self.now_s())
-
-    def references(self) -> tuple[Setpoint, bool]:
-        u, r, motors = self.fc.references()
-        if self.face is not None and self.face.stopped:
-            u, r = 0.0, 0.0     # Rover's GUIDED without targets: stop, stay in GUIDED
-        return Setpoint(self.node.t_us, u, r), motors
-
     def poll_gcs(self, throttled: bool) -> None:
         """Ground-station link: requests, then the streams due. Stream rates run on the
         wall clock in every mode (a GCS is a person watching), the content is sim state;
@@ -194,64 +186,24 @@ class PlantProcess:
             self.server.named_values.clear()
 
     def publish(self, k: int) -> None:
-        """Measurement k (and heartbeat / telemetry when due) to the autopilot."""
-        link = self.links["companion"]
-        codec = link.codec
-        names = self.server.requested["companion"]
-        if self.face is not None:   # no ODOMETRY: the streams the companion asked for
-            names += self.server.rates["companion"].due(time.monotonic())
-            for packet in self.telemetry.packets(codec, names):
-                link.send(packet)
-            names.clear()
-            self.flush(link)
-            return
-        m = self.node.measurement()
-        self.last_packet = codec.encode_measurement(m)
-        link.send(self.last_packet)
-        rates = self.server.rates["companion"]
-        if rates.rates:   # streams the companion asked for (SET_MESSAGE_INTERVAL)
-            names += rates.due(time.monotonic())
-        if k % self.hb_every == 0:
-            names.append("HEARTBEAT")
-        if k % self.tel_every == 0:
-            names += ["GLOBAL_POSITION_INT", "ATTITUDE"]
-        if names:
-            for packet in self.telemetry.packets(codec, names):
-                link.send(packet)
-            names.clear()
-        self.flush(link)
+        """What the vehicle sends its companion at tick k (the face decides)."""
+        self.face.publish(self, k)
 
-    def resend(self) -> None:
-        """Silence from the autopilot: measurement again, and a HEARTBEAT every wall
-        second (a companion starting up waits for one before it commands anything)."""
-        if self.face is not None:    # a stock boat streams what it was asked for, booted or not
-            self.publish(0)
-            return
-        link = self.links["companion"]
-        self.flush(link)
-        link.send(self.last_packet)
-        self.counts["resends"] += 1
-        now = time.monotonic()
-        if now - self.last_resent_heartbeat >= 1.0:
-            self.last_resent_heartbeat = now
-            for packet in self.telemetry.packets(link.codec, ["HEARTBEAT"]):
-                link.send(packet)
-
-    def check_failsafes(self) -> None:
-        face = self.face
-        if face is None:
-            self.fc.state.check(self.now_s())
-            if self.fc.state.failsafe != self.shown_failsafe:   # for the harness's display
-                self.shown_failsafe = self.fc.state.failsafe
-                flag = Path(self.run_dir) / "failsafe" / f"vehicle-{self.vid}"
-                if self.shown_failsafe is None:
-                    flag.unlink(missing_ok=True)
-                else:
-                    flag.parent.mkdir(exist_ok=True)
-                    flag.write_text(self.shown_failsafe)
-        elif face.timed_out(self.now_s(), self.fc.state.mode.name == "GUIDED"):
+    def after_checks(self) -> None:
+        """What the vehicle's checks leave to say: the face's texts on every link, the
+        flight controller's events, and the failsafe flag for the harness's display."""
+        for text in self.vehicle.said:
             for name in self.links:
-                self.server.say(name, "warning", TIMEOUT_TEXT)
+                self.server.say(name, "warning", text)
+        self.vehicle.said.clear()
+        if self.fc.state.failsafe != self.shown_failsafe:
+            self.shown_failsafe = self.fc.state.failsafe
+            flag = Path(self.run_dir) / "failsafe" / f"vehicle-{self.vid}"
+            if self.shown_failsafe is None:
+                flag.unlink(missing_ok=True)
+            else:
+                flag.parent.mkdir(exist_ok=True)
+                flag.write_text(self.shown_failsafe)
         self.server.announce()
 
     def record(self) -> None:
@@ -265,119 +217,144 @@ class PlantProcess:
             self.truth_pub.send(encode_truth(self.node.t_us // self.dt_us, x, y))
 
     def shut_down(self) -> bool:
-        """An accepted shutdown command ends the loop (its ACK has been sent)."""
-        if self.server.shutdown_at is None:
-            return False
-        print(f"plant {self.vid}: shutdown at t = {self.server.shutdown_at:g} s", flush=True)
-        return True
+        """An accepted shutdown command (its ACK has been sent) ends the run."""
+        return self.server.shutdown_at is not None
 
-    # ---- loops ----------------------------------------------------------------------
+    # ---- lockstep hooks (runtime/node.py) -------------------------------------------
 
-    def run_lockstep(self) -> dict:
-        cpu0 = cpu_times()
-        try:
-            self._lockstep()
-        finally:
-            cpu1 = cpu_times()
-        return {"loop_cpu_s": cpu1["user_s"] + cpu1["sys_s"] - cpu0["user_s"] - cpu0["sys_s"]}
-
-    def _lockstep(self) -> None:
-        k = 0
+    def begin_lockstep(self) -> None:
+        """Measurement 0 (and position 0 for the router), before any setpoint."""
         self.publish_position()
-        self.publish(k)
-        last_progress = time.monotonic()
-        companion = self.links["companion"]
-        while k <= self.n_ticks:
-            self.poll_gcs(throttled=True)
-            signals = self.serve(companion, RESEND_S)
-            if self.shut_down():
-                return
-            if not signals:
-                if time.monotonic() - last_progress > STALL_S:
-                    raise Stalled(f"plant {self.vid}: no setpoint for tick {k} in {STALL_S:.0f} s")
-                self.resend()
-                continue
-            for sp in signals:
-                tick = sp.t_us // self.dt_us
-                if tick == self.n_ticks and k == self.n_ticks:
-                    return  # the autopilot's end-of-run mark
-                if tick == k and k < self.n_ticks:
-                    # a dropped setpoint still ends the tick: the vehicle keeps the last one
-                    self.check_failsafes()
-                    self.accept(sp)
-                    self.truth.append((k, *self.node.truth))   # the state at t_k
-                    self.node.advance(*self.references())
-                    k += 1
-                    last_progress = time.monotonic()
-                    if k < self.n_ticks:
-                        self.publish_position()
-                    self.publish(k)
-                elif tick < k:
-                    self.counts["duplicate_setpoints"] += 1
-                    companion.send(self.last_packet)
-                else:
-                    self.counts["future_setpoints"] += 1
-
-    def run_realtime(self) -> dict:
-        spt = self.node.steps_per_tick
-        scheduling = raise_priority(self.realtime_priority, f"plant {self.vid}")
-        loop = FixedRateLoop(self.node.dt)
         self.publish(0)
-        self._first_setpoint()
-        companion = self.links["companion"]
-        loop.start()
-        for step in range(self.n_ticks * spt):
-            for sp in self.serve(companion, 0.0):
-                self.accept(sp)
-            self.poll_gcs(throttled=False)
-            if self.shut_down():
-                break
-            self.check_failsafes()
-            if step % spt == 0:
-                self.record()
-            setpoint, motors = self.references()
-            self.node.step(setpoint, motors)
-            if (step + 1) % spt == 0:
-                self.publish((step + 1) // spt)
-            loop.wait()
-        wall = time.monotonic() - loop.t0
-        stats = dict(loop.stats(), wall_s=wall, sim_s=max(self.node.t_us, 1) * 1e-6,
-                     scheduling=scheduling)
-        if self.until_path_end and self.server.shutdown_at is None:
-            self._await_shutdown()   # the cap: the autopilot disarms and shuts it down
-        return stats
 
-    def _await_shutdown(self) -> None:
-        """Real time, a run until the path end that reached its cap: time stops, the
-        links are served until the autopilot's shutdown (at most STALL_S)."""
-        t0 = time.monotonic()
-        while not self.shut_down():
-            if time.monotonic() - t0 > STALL_S:
-                raise Stalled(f"plant {self.vid}: no shutdown from the autopilot in {STALL_S:.0f} s")
-            self.poll_gcs(throttled=True)
-            self.serve(self.links["companion"], RESEND_S)
+    def running(self, k: int) -> bool:
+        return k < self.n_ticks and not self.shut_down()
 
-    def _first_setpoint(self) -> None:
+    def due(self, k: int) -> bool:
+        return k in self.pending or self.shut_down()
+
+    def awaiting(self, k: int) -> str:
+        return f"setpoint for tick {k}"
+
+    def inputs(self, k: int) -> bool:
+        """Setpoint k from the companion (the ground station served meanwhile); on
+        silence the last measurement again. True only for setpoint k: a repeated or
+        early one is no progress (it is counted)."""
+        self.poll_gcs(throttled=True)
+        signals = self.serve(self.links["companion"], RESEND_S)
+        if self.shut_down():
+            return True
+        if not signals:
+            self.face.resend(self)
+            return False
+        got = False
+        for sp in signals:
+            tick = sp.t_us // self.dt_us
+            if tick == k and k not in self.pending:
+                self.pending[k] = sp
+                got = True
+            elif tick <= k:
+                self.counts["duplicate_setpoints"] += 1
+                self.links["companion"].send(self.last_packet)
+            else:
+                self.counts["future_setpoints"] += 1
+        return got
+
+    def step(self, k: int) -> None:
+        """Tick k: the state at t_k to the truth rows, the vehicle's step over [t_k, t_k+1]
+        (sil/vehicle/step.py), then measurement k+1."""
+        self.truth.append((k, *self.node.truth))
+        self.vehicle.control_tick(self.pending.pop(k))
+        self.after_checks()
+        if k + 1 < self.n_ticks:
+            self.publish_position()
+        self.publish(k + 1)
+
+    def finish_lockstep(self) -> None:
+        """After the last tick of a fixed duration: serve until the autopilot's end-of-run
+        mark (a setpoint stamped t_n); a run until the path end ends on the shutdown."""
+        n = self.n_ticks
+        if not self.shut_down():
+            self.wait(f"setpoint for tick {n}", lambda: self.due(n), lambda: self.inputs(n))
+        self.say_shutdown()
+
+    # ---- real-time hooks ------------------------------------------------------------
+
+    def begin_realtime(self) -> None:
+        """Measurement 0, then hold until the autopilot's first setpoint starts the clock."""
+        self.publish(0)
+        self.first_setpoint()
+        self.clock = FixedRateLoop(self.node.dt)
+        self.clock.start()
+
+    def next_tick(self) -> int | None:
+        """The next plant step by the wall clock, with the setpoints that came since the
+        last one applied."""
+        if self.rt_step >= 0:
+            self.clock.wait()
+        if self.rt_step + 1 >= self.n_ticks * self.node.steps_per_tick:
+            return None
+        for sp in self.serve(self.links["companion"], 0.0):
+            self.vehicle.accept(sp)
+        self.poll_gcs(throttled=False)
+        if self.shut_down():
+            return None
+        self.rt_step += 1
+        return self.rt_step
+
+    def realtime_step(self, s: int) -> None:
+        """Plant step s: the vehicle's checks, the truth row at a tick's start, the
+        dynamics over one plant step, the measurement at a tick's end."""
+        spt = self.node.steps_per_tick
+        self.vehicle.check()
+        self.after_checks()
+        if s % spt == 0:
+            self.record()
+        self.node.step(*self.vehicle.references())
+        if (s + 1) % spt == 0:
+            self.publish((s + 1) // spt)
+
+    def finish_realtime(self) -> None:
+        """A run until the path end that reached its cap: time stops, the links are
+        served until the autopilot's shutdown (at most the stall time)."""
+        if self.until_path_end and not self.shut_down():
+            self.wait("shutdown from the autopilot", self.shut_down, self._serve_idle)
+        self.say_shutdown()
+
+    def _serve_idle(self) -> bool:
+        self.poll_gcs(throttled=True)
+        self.serve(self.links["companion"], RESEND_S)
+        return False   # only the shutdown counts
+
+    def first_setpoint(self) -> None:
         """Real time starts when the autopilot sends its first setpoint (after arming
         and GUIDED): until then the vehicle holds at t = 0, serves its links and
         repeats measurement 0, so a slow-starting autopilot misses no tick."""
-        t0 = time.monotonic()
-        companion = self.links["companion"]
-        limit = STALL_S + (self.loaded_bring_up_s if self.face is not None else 0.0)
-        while time.monotonic() - t0 < limit:
-            self.poll_gcs(throttled=True)
-            setpoints = self.serve(companion, RESEND_S)
-            if setpoints:
-                for sp in setpoints:
-                    self.accept(sp)
-                return
-            self.resend()
-        raise Stalled(f"plant {self.vid}: no setpoint from the autopilot in {limit:.0f} s")
+        got: list[Setpoint] = []
 
-    def finish(self, loop_stats: dict | None) -> None:
+        def poll() -> bool:
+            self.poll_gcs(throttled=True)
+            got.extend(self.serve(self.links["companion"], RESEND_S))
+            if not got:
+                self.face.resend(self)
+            return False   # only a setpoint ends the wait
+        self.wait("setpoint from the autopilot", lambda: bool(got), poll,
+                  stall_s=self.stall_s + self.face.boot_extra_s)
+        for sp in got:
+            self.vehicle.accept(sp)
+
+    def say_shutdown(self) -> None:
+        if self.shut_down():
+            print(f"plant {self.vid}: shutdown at t = {self.server.shutdown_at:g} s", flush=True)
+
+    # ---- the end ----------------------------------------------------------------------
+
+    def report(self, loop: dict | None) -> None:
         fc = self.fc
+        if loop is not None:
+            loop = dict(loop, sim_s=max(self.node.t_us, 1) * 1e-6)
         stats = {"saturated_steps": self.node.saturated_steps, "steps": self.node.steps,
-                 "counts": self.counts, "loop": loop_stats,
+                 "counts": self.counts, "loop": loop,
                  "links": {n: link.counters() for n, link in self.links.items()},
                  "setpoint_drops": self.fc.drops,
                  "events": [e._asdict() for e in fc.state.events],
@@ -391,18 +368,3 @@ class PlantProcess:
         self.tlog.close()
         if self.truth_pub is not None:
             self.truth_pub.close()
-
-
-def main(loaded: LoadedScenario, vehicle_id: int, mode: str, run_dir) -> int:
-    proc = PlantProcess(loaded, vehicle_id, run_dir, mode)
-    try:
-        settle_heap()
-        mark_ready(run_dir, f"plant-{vehicle_id}")
-        loop_stats = proc.run_lockstep() if mode == "lockstep" else proc.run_realtime()
-        proc.finish(loop_stats)
-    except Stopped:
-        proc.finish(None)   # what was recorded so far, for the harness to keep
-        raise
-    finally:
-        proc.close()
-    return 0

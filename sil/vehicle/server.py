@@ -38,7 +38,7 @@ class VehicleServer:
         self.mission = MissionStore()
         self.wall = wall if wall is not None else (lambda: 0.0)
         self.on_params = on_params          # called after an accepted PARAM_SET
-        self.gate = None                    # an ArduPilot face (sil/vehicle/ardupilot_face.py): refusals
+        self.gate = None                    # an ArduPilot face (sil/vehicle/faces/ardupilot.py): refusals
         self.out: dict[str, list[bytes]] = {name: [] for name in codecs}
         self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
         self._announced = 0

@@ -19,6 +19,8 @@ ArduPilot profile is exercised end to end on real processes:
 """
 from __future__ import annotations
 
+import time
+
 from runtime.signals import Setpoint
 
 ARM_REFUSED = "Arm: System not initialised"
@@ -28,9 +30,13 @@ TIMEOUT_TEXT = "target not received last 3secs, stopping"
 
 
 class ArdupilotFace:
+    codec_stock = True           # HEARTBEAT says MAV_AUTOPILOT_ARDUPILOTMEGA
+    companion_rates = {"HEARTBEAT": 1.0}   # Rover streams its HEARTBEAT from boot
+
     def __init__(self, cfg, boot_s):
         """``cfg``: the scenario's [ardupilot] section; ``boot_s()``: seconds since boot."""
         self.cfg, self.boot_s = cfg, boot_s
+        self.boot_extra_s = cfg.bring_up_timeout_s   # a boat may take this long to boot
         self.last_target_s: float | None = None   # sim time of the last accepted target
         self.stopped = False
         self._last_stamp_us = -1
@@ -43,9 +49,17 @@ class ArdupilotFace:
             return MODE_REFUSED
         return None
 
-    def target(self, sp: Setpoint, now_us: int, wp_speed: float) -> Setpoint:
+    def wp_speed(self, cfg) -> float:
+        """WP_SPEED at boot [m/s] (its system id parameter is then MAV_SYSID, as Rover's)."""
+        return cfg.face_wp_speed_mps
+
+    def telemetry_clock(self, boot_us):
+        return boot_us   # stamps on its own boot clock
+
+    def target(self, sp: Setpoint, now_us: int, fc) -> Setpoint:
         """A GUIDED target as Rover reads it: stamped on arrival (later ones of the same
-        step 1 us apart, so the newest wins), speed capped at ``wp_speed``."""
+        step 1 us apart, so the newest wins), speed capped at WP_SPEED."""
+        wp_speed = fc.params.get("WP_SPEED")
         u = max(-wp_speed, min(wp_speed, sp.surge_mps))
         self._last_stamp_us = max(now_us, self._last_stamp_us + 1)
         return Setpoint(self._last_stamp_us, u, sp.yaw_rate_rps)
@@ -53,6 +67,28 @@ class ArdupilotFace:
     def on_target(self, now_s: float) -> None:
         self.last_target_s = now_s
         self.stopped = False
+
+    def references(self, u: float, r: float) -> tuple[float, float]:
+        """Rover's GUIDED without targets: stop, and stay in GUIDED."""
+        return (0.0, 0.0) if self.stopped else (u, r)
+
+    def check(self, fc, now_s: float) -> str | None:
+        """Rover's 3 s target timeout (our failsafes are off on this face): its text once."""
+        return TIMEOUT_TEXT if self.timed_out(now_s, fc.state.mode.name == "GUIDED") else None
+
+    def publish(self, plant, k: int) -> None:
+        """No ODOMETRY: the streams the companion asked for (and HEARTBEAT), when due."""
+        link = plant.links["companion"]
+        names = plant.server.requested["companion"]
+        names += plant.server.rates["companion"].due(time.monotonic())
+        for packet in plant.telemetry.packets(link.codec, names):
+            link.send(packet)
+        names.clear()
+        plant.flush(link)
+
+    def resend(self, plant) -> None:
+        """A stock boat streams what it was asked for, booted or not."""
+        self.publish(plant, 0)
 
     def timed_out(self, now_s: float, guided: bool) -> bool:
         """True once per stop: no target for GUIDED_TIMEOUT_S while in GUIDED."""

@@ -1,0 +1,52 @@
+"""One vehicle's step, written once for every mode: in-process runs call it directly,
+the plant process calls it between its links (docs/design.md section 3).
+
+A control tick (``control_tick``; lockstep and in-process): the vehicle's own checks
+(failsafes, or the face's timeouts), the setpoint through the face and the guard, the
+references the flight controller gives the inner loop, then the dynamics over one control
+period [t_k, t_k+1] at the plant rate. Real time runs the same pieces one plant step at a
+time (``check``, ``accept``, ``references``), taking setpoints as they come.
+"""
+from __future__ import annotations
+
+from runtime.signals import Measurement, Setpoint
+
+
+class VehicleStep:
+    def __init__(self, plant, fc, face):
+        """``plant``: a PlantNode (sil/vehicle/plant.py); ``fc``: its FlightController;
+        ``face``: the profile's face (sil/vehicle/faces/)."""
+        self.plant, self.fc, self.face = plant, fc, face
+        self.said: list[str] = []   # the face's texts for the links (a timeout), not yet sent
+
+    def now_s(self) -> float:
+        return self.plant.t_us * 1e-6
+
+    def check(self) -> None:
+        text = self.face.check(self.fc, self.now_s())
+        if text is not None:
+            self.said.append(text)
+
+    def accept(self, sp: Setpoint) -> None:
+        """A companion setpoint, through the face (a Rover target is restamped and
+        capped) and the setpoint guard; a drop is counted by reason and changes nothing."""
+        now = self.now_s()
+        sp = self.face.target(sp, self.plant.t_us, self.fc)
+        reason = self.fc.accept(sp, now)
+        if reason is not None:
+            self.fc.drops[reason] = self.fc.drops.get(reason, 0) + 1
+        else:
+            self.face.on_target(now)
+
+    def references(self) -> tuple[Setpoint, bool]:
+        """(u_d, r_d) for the inner loop, stamped now, and whether the motors run."""
+        u, r, motors = self.fc.references()
+        u, r = self.face.references(u, r)
+        return Setpoint(self.plant.t_us, u, r), motors
+
+    def control_tick(self, sp: Setpoint) -> Measurement:
+        """Tick k on setpoint k (a dropped one still ends the tick: the vehicle keeps the
+        last accepted one); the measurement at t_k+1."""
+        self.check()
+        self.accept(sp)
+        return self.plant.advance(*self.references())

@@ -26,7 +26,7 @@ import secrets
 import time
 from pathlib import Path
 
-from comms.zenoh_bus import PREFIX, check_fleet
+from comms.zenoh_keys import PREFIX, check_fleet
 
 DICTIONARY = "users.txt"
 READY = ".complete"          # written last by whoever generated a directory

@@ -8,7 +8,10 @@ import pytest
 import zenoh
 
 from comms.zenoh_auth import client_auth, generate, router_auth
-from comms.zenoh_bus import BusConnectError, RouterLink, VehicleLink, rx_key, tx_key, zenoh_config
+from comms.zenoh_bus import RouterLink, VehicleLink
+from comms.zenoh_keys import rx_key, tx_key
+from comms.zenoh_session import BusConnectError
+from comms.zenoh_settings import zenoh_config
 from runtime.ports import free_port_base
 
 FLEET = "authfleet"

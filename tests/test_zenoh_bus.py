@@ -1,4 +1,6 @@
-"""Tests of comms.zenoh_bus: the Zenoh star (router-mode relay, client-mode vehicles).
+"""Tests of comms.zenoh_bus (keys, settings and sessions in comms.zenoh_keys,
+comms.zenoh_settings and comms.zenoh_session): the Zenoh star (router-mode relay,
+client-mode vehicles).
 
 Every session is closed in a fixture teardown or a ``finally``, every wait is
 bounded, ports are picked free at test time, and the multi-process check starts its
@@ -18,6 +20,9 @@ from pathlib import Path
 import pytest
 
 from comms import zenoh_bus as zb
+from comms import zenoh_keys as zk
+from comms import zenoh_session as zsn
+from comms import zenoh_settings as zst
 from comms.messages import ACK, READY, RELEASE, STATE, GammaMessage, decode, encode
 
 pytestmark = pytest.mark.timeout(30)
@@ -53,7 +58,7 @@ def links():
             return link
 
         def raw_client(self, ep):
-            session = zb.open_session(zb.zenoh_config("client", connect=[ep]), "raw client")
+            session = zsn.open_session(zst.zenoh_config("client", connect=[ep]), "raw client")
             opened.append(session)
             return session
 
@@ -90,20 +95,20 @@ def state(sender: int, seq: int, kind: int = STATE) -> bytes:
 # --------------------------------------------------------------------- config
 
 def test_config_router_and_client_keys():
-    r = zb.zenoh_config("router", listen=["tcp/127.0.0.1:7447"])
+    r = zst.zenoh_config("router", listen=["tcp/127.0.0.1:7447"])
     assert json.loads(r.get_json("mode")) == "router"
     assert json.loads(r.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(r.get_json("scouting/multicast/enabled")) is False
     assert json.loads(r.get_json("scouting/gossip/enabled")) is False
     assert json.loads(r.get_json("scouting/delay")) == 0
-    c = zb.zenoh_config("client", connect="tcp/127.0.0.1:7447", connect_timeout_s=2.5)
+    c = zst.zenoh_config("client", connect="tcp/127.0.0.1:7447", connect_timeout_s=2.5)
     assert json.loads(c.get_json("mode")) == "client"
     assert json.loads(c.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(c.get_json("connect/timeout_ms")) == 2500
     assert json.loads(c.get_json("connect/exit_on_failure")) is True
     retry = json.loads(c.get_json("connect/retry"))
-    assert retry["period_init_ms"] == zb.RETRY_PERIOD_INIT_MS
-    assert retry["period_max_ms"] == zb.RETRY_PERIOD_MAX_MS
+    assert retry["period_init_ms"] == zst.RETRY_PERIOD_INIT_MS
+    assert retry["period_max_ms"] == zst.RETRY_PERIOD_MAX_MS
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -123,23 +128,23 @@ def test_config_router_and_client_keys():
 ])
 def test_config_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        zb.zenoh_config(**kwargs)
+        zst.zenoh_config(**kwargs)
 
 
 def test_config_accepts_ipv6_and_hostnames():
-    zb.zenoh_config("router", listen=["tcp/[::1]:7447", "tcp/localhost:0"])
-    zb.zenoh_config("client", connect=["tcp/router-1.example:7447#iface=lo"])
+    zst.zenoh_config("router", listen=["tcp/[::1]:7447", "tcp/localhost:0"])
+    zst.zenoh_config("client", connect=["tcp/router-1.example:7447#iface=lo"])
 
 
 def test_keys_and_id_validation():
-    assert zb.tx_key("f1", 3) == "cpf/f1/tx/3"
-    assert zb.rx_key("f1", 3) == "cpf/f1/rx/3"
+    assert zk.tx_key("f1", 3) == "cpf/f1/tx/3"
+    assert zk.rx_key("f1", 3) == "cpf/f1/rx/3"
     for bad in ("", "a/b", "a*", "a b", "$x"):
         with pytest.raises(ValueError, match="fleet name"):
-            zb.tx_key(bad, 1)
+            zk.tx_key(bad, 1)
     for bad in (0, -1, 65536, True, "1", 1.0):
         with pytest.raises(ValueError, match="vehicle id"):
-            zb.rx_key("f", bad)
+            zk.rx_key("f", bad)
     with pytest.raises(ValueError, match="duplicate"):
         zb.RouterLink(FLEET, [free_endpoint()], [1, 1])
     with pytest.raises(ValueError, match="at least one vehicle"):
@@ -235,13 +240,13 @@ def test_star_is_enforced_by_router_access_control(links, enforce):
         v1, v2 = links.vehicle(ep, 1), links.vehicle(ep, 2)
         raw = links.raw_client(ep)
         seen: list = []
-        for key in (zb.tx_key(FLEET, 1), f"cpf/{FLEET}/tx/**", "cpf/**"):
+        for key in (zk.tx_key(FLEET, 1), f"cpf/{FLEET}/tx/**", "cpf/**"):
             raw.declare_subscriber(key, lambda s: seen.append(str(s.key_expr)))
         time.sleep(0.15)  # let the declarations reach the router (no readiness API)
         assert router.wait_vehicles(3.0)
         v1.send(state(1, 1))
         assert collect(router, 1) == [(1, state(1, 1))]  # the router still gets it
-        tx1 = zb.tx_key(FLEET, 1)
+        tx1 = zk.tx_key(FLEET, 1)
         if enforce:
             time.sleep(0.2)
             assert seen == []
@@ -250,7 +255,7 @@ def test_star_is_enforced_by_router_access_control(links, enforce):
         router.deliver(2, state(1, 1))
         assert v2.receive(2.0) == [state(1, 1)]
         # rx is not hidden (no vehicle identities): the snooping "cpf/**" sees it too
-        assert wait_for(lambda: zb.rx_key(FLEET, 2) in seen, 2.0)
+        assert wait_for(lambda: zk.rx_key(FLEET, 2) in seen, 2.0)
     finally:
         router.close()
 
@@ -260,7 +265,7 @@ def test_vehicle_behind_a_second_router(links):
     RouterLink's router; tx still reaches the RouterLink (ingress), rx gets back."""
     ep_a, ep_b = free_endpoint(), free_endpoint()
     router = links.router(ep_a)
-    relay = zb.open_session(zb.zenoh_config("router", listen=[ep_b], connect=[ep_a]), "relay")
+    relay = zsn.open_session(zst.zenoh_config("router", listen=[ep_b], connect=[ep_a]), "relay")
     try:
         v1 = links.vehicle(ep_b, 1)
         assert router.wait_vehicles(5.0, [1])
@@ -336,7 +341,7 @@ def test_client_started_before_router_connects_when_it_comes_up(links):
 def test_client_whose_router_never_comes_up_fails_in_bounded_time():
     ep = free_endpoint()
     t0 = time.monotonic()
-    with pytest.raises(zb.BusConnectError, match="no router reachable") as info:
+    with pytest.raises(zsn.BusConnectError, match="no router reachable") as info:
         zb.VehicleLink(FLEET, 1, [ep], connect_timeout_s=0.8)
     elapsed = time.monotonic() - t0
     assert 0.7 <= elapsed < 3.0
@@ -347,7 +352,7 @@ def test_client_whose_router_never_comes_up_fails_in_bounded_time():
 def test_router_port_in_use_fails_clearly(links):
     ep = free_endpoint()
     links.router(ep)
-    with pytest.raises(zb.BusConnectError, match="cannot listen"):
+    with pytest.raises(zsn.BusConnectError, match="cannot listen"):
         zb.RouterLink(FLEET, [ep], [1])
 
 
@@ -416,12 +421,12 @@ def test_close_is_idempotent_and_link_unusable_after(links):
     t0 = time.monotonic()
     assert v1.receive(1.0) == []  # never waits after close
     assert time.monotonic() - t0 < 0.5
-    with pytest.raises(zb.BusClosedError):
+    with pytest.raises(zsn.BusClosedError):
         v1.send(b"x")
     router.close()
     router.close()
     assert router.receive(1.0) == [] and router.connected_vehicles() == frozenset()
-    with pytest.raises(zb.BusClosedError):
+    with pytest.raises(zsn.BusClosedError):
         router.deliver(1, b"x")
 
 

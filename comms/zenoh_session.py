@@ -1,0 +1,163 @@
+"""Zenoh sessions of the gamma bus and what its links share (comms/zenoh_bus.py).
+
+Every publisher is reliable, uses ``CongestionControl.BLOCK`` (the default DROP loses
+messages at high rate) and one priority (``Priority.DATA``), so that Zenoh keeps
+the order of everything one session sends (a vehicle's lockstep fence, put after
+its subscription is declared, reaches the router after that declaration).
+
+Here: the bus's errors, opening a session (``open_session``; a client's, retried),
+publishers with that QoS, and ``_Link``, the receive queue and the close that every
+link shares. A send after close raises ``BusClosedError``.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import threading
+
+# comms.zenoh_settings sets ZENOH_RUNTIME before zenoh is imported
+from comms.zenoh_settings import _endpoints, zenoh_config
+
+import zenoh  # after ZENOH_RUNTIME is set
+
+_PRIORITY = zenoh.Priority.DATA
+_CONGESTION = zenoh.CongestionControl.BLOCK
+_RELIABILITY = zenoh.Reliability.RELIABLE
+
+
+class BusError(RuntimeError):
+    """Base of the errors of the Zenoh bus (this module and comms/zenoh_bus.py)."""
+
+
+class BusConnectError(BusError, ConnectionError):
+    """A session could not be opened: no router answered in time, or a listen
+    endpoint could not be bound (port in use, bad address)."""
+
+
+class BusClosedError(BusError):
+    """send/deliver on a link that was closed."""
+
+
+def open_session(cfg: zenoh.Config, what: str = "zenoh session") -> zenoh.Session:
+    """``zenoh.open(cfg)`` with a failure raised as ``BusConnectError`` naming ``what``.
+
+    For tools and tests that need a raw session (e.g. to publish on a key no link
+    uses); the caller closes it (``session.close()``)."""
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise BusConnectError(f"{what}: {exc}") from exc
+
+
+def _open_client(connect_endpoints, connect_timeout_s: float, who: str,
+                 auth: dict | None = None) -> zenoh.Session:
+    """A client session to the router, retried for ``connect_timeout_s``."""
+    eps = _endpoints(connect_endpoints, "connect", for_connect=True)
+    cfg = zenoh_config("client", connect=eps, connect_timeout_s=connect_timeout_s, auth=auth)
+    hint = " (or it refused this session's credentials)" if auth else ""
+    return open_session(cfg, f"{who}: no router reachable at {eps} within "
+                             f"{connect_timeout_s:g} s{hint}")
+
+
+def _check_timeout(timeout_s: float) -> float:
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) \
+            or math.isnan(timeout_s) or timeout_s < 0:
+        raise ValueError(f"timeout_s {timeout_s!r}: expected a number of seconds >= 0")
+    return float(timeout_s)
+
+
+_WAKE = object()  # put in a link's queue by close() to wake a blocked receive()
+
+
+def _drain(q: queue.SimpleQueue, timeout_s: float, wait: bool) -> list:
+    # ``empty()`` before each get: this thread is the only consumer, so a non-empty
+    # queue gives an item without the cost of raising queue.Empty on every call
+    out = []
+    if wait and q.empty():
+        if timeout_s <= 0:
+            return out
+        try:
+            first = q.get(timeout=min(timeout_s, threading.TIMEOUT_MAX))
+        except queue.Empty:
+            return out
+        if first is not _WAKE:
+            out.append(first)
+    while not q.empty():
+        try:
+            item = q.get_nowait()
+        except queue.Empty:
+            break
+        if item is not _WAKE:
+            out.append(item)
+    return out
+
+
+def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    # express: sent at once, not held for batching: latency, not throughput, matters
+    # (a lockstep tick waits for the gamma messages released to it).
+    return session.declare_publisher(key, congestion_control=_CONGESTION, express=True,
+                                     priority=_PRIORITY, reliability=_RELIABILITY)
+
+
+def _matching(pub: zenoh.Publisher) -> bool:
+    try:
+        return bool(pub.matching_status.matching)
+    except zenoh.ZError:  # session closed
+        return False
+
+
+class _Link:
+    """Shared close/context-manager logic."""
+
+    _session: zenoh.Session | None
+    _entities: list
+    _queue: queue.SimpleQueue
+
+    def __init__(self) -> None:
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._session = None
+        self._entities = []
+        self._queue = queue.SimpleQueue()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Undeclare everything and close the session. Idempotent; never raises for
+        an already closed session. Samples arriving meanwhile are ignored."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True  # callbacks check this first and return
+            for entity in reversed(self._entities):
+                try:
+                    entity.undeclare()
+                except zenoh.ZError:
+                    pass
+            self._entities.clear()
+            if self._session is not None:
+                try:
+                    self._session.close()
+                except zenoh.ZError:
+                    pass
+            self._queue.put(_WAKE)  # a receive() blocked in another thread returns now
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+    def _put(self, pub: zenoh.Publisher, payload: bytes, what: str) -> None:
+        if not isinstance(payload, (bytes, bytearray)):
+            raise TypeError(f"{what}: payload must be bytes, got {type(payload).__name__}")
+        if self._closed:
+            raise BusClosedError(f"{what}: link closed")
+        try:
+            pub.put(payload)
+        except zenoh.ZError as exc:
+            if self._closed:
+                raise BusClosedError(f"{what}: link closed") from exc
+            raise BusError(f"{what}: {exc}") from exc

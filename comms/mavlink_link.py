@@ -1,5 +1,5 @@
-"""The MAVLink adapter in one import: codec + receiver (comms/mavlink_codec.py, the only
-module importing pymavlink) and UDP endpoint + tlog writer (comms/mavlink_udp.py)."""
+"""The MAVLink adapter in one import: codec + receiver (comms/mavlink_codec.py and
+comms/mavlink_receiver.py) and UDP endpoint + tlog writer (comms/mavlink_udp.py)."""
 from comms.mavlink_codec import (
     AUTOPILOT_COMPONENT,
     EARTH_RADIUS_M,
@@ -10,14 +10,12 @@ from comms.mavlink_codec import (
     SETPOINT_FRAME,
     SETPOINT_TYPE_MASK,
     MavlinkCodec,
-    MavlinkReceiver,
     local_from_global,
-    measurement_from_msg,
     quantize_measurement,
     quantize_setpoint,
-    setpoint_from_msg,
     wrap_pi,
 )
+from comms.mavlink_receiver import MavlinkReceiver, measurement_from_msg, setpoint_from_msg
 from comms.mavlink_udp import PortInUseError, TlogWriter, UdpEndpoint
 
 __all__ = [

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from comms.mavlink_codec import MavlinkCodec, MavlinkReceiver
+from comms.mavlink_codec import MavlinkCodec
+from comms.mavlink_receiver import MavlinkReceiver
 from comms.mavlink_udp import TlogWriter, UdpEndpoint, resolved
 from comms.mavlink_vehicle import crc_extra_of
 from runtime.signals import Measurement, Setpoint

@@ -16,7 +16,7 @@ receiver's latest timestamp nor grow the stream table.
 
 The Verifier does not check the CRC (it needs no message table): the signature
 covers the CRC bytes, and the decoder the accepted datagram goes to checks it.
-Stdlib only (pymavlink stays in comms.mavlink_codec).
+Stdlib only (pymavlink stays in comms.mavlink_codec and comms.mavlink_receiver).
 """
 from __future__ import annotations
 

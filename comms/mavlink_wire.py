@@ -6,8 +6,8 @@ the largest items of a vehicle-tick after the dynamics. The link's messages are 
 unsigned frame per datagram, so they can be framed and checked with ``struct`` and
 ``binascii`` alone. Everything unusual on receipt (signed frames, several frames in
 one datagram, junk, a bad CRC) is left to pymavlink, so its error accounting stays
-the only one. ``comms.mavlink_codec`` passes in the message layouts (it is the only
-module importing pymavlink) and its tests assert byte-for-byte equality with
+the only one. ``comms.mavlink_layouts`` passes in the message layouts (from
+pymavlink's definitions) and the codec's tests assert byte-for-byte equality with
 pymavlink both ways.
 
 Frame layout (MAVLink 2, unsigned): magic 0xFD, payload length, incompat flags,

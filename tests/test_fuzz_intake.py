@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from comms import lockstep_clock
 from comms.build import channel_from_scenario
-from comms.mavlink_codec import MavlinkReceiver
+from comms.mavlink_receiver import MavlinkReceiver
 from comms.mavlink_vehicle import VEHICLE_REQUESTS, VehicleCodec, parse_request, request_target
 from comms.messages import (READY, STATE, DecodeError, GammaMessage, InboxFilter, decode,
                             decode_truth, encode)

@@ -10,12 +10,14 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from comms import mavlink_codec as codec_mod
+from comms import mavlink_layouts as layouts_mod
+from comms import mavlink_receiver as receiver_mod
 from comms.mavlink_codec import (
     AUTOPILOT_COMPONENT,
     PLANT_COMPONENT,
     MavlinkCodec,
-    MavlinkReceiver,
 )
+from comms.mavlink_receiver import MavlinkReceiver
 from comms.mavlink_wire import Layout, crc_mcrf4xx, frame_msg_id
 from runtime.signals import Measurement, Setpoint
 
@@ -113,7 +115,7 @@ def test_encoders_send_the_bytes_pymavlink_sends():
                                             0.0, 0.0, m.yaw_rate_rps))
                 gpi = fast.encode_global_position(t_us, m.x_m, m.y_m, m.heading_rad, 0.5, -0.25,
                                                   38.7, -9.1, 0.0)
-                want = codec_mod.MavlinkReceiver().feed(gpi)[0]   # fields via pymavlink's parser
+                want = receiver_mod.MavlinkReceiver().feed(gpi)[0]   # fields via pymavlink's parser
                 assert gpi == ref.send(ref.mav.global_position_int_encode(
                     ms, want.lat, want.lon, want.alt, want.relative_alt, 50, -25, 0, want.hdg))
         assert fast.mav.seq == ref.mav.seq
@@ -169,7 +171,7 @@ def test_fast_path_leaves_odd_frames_to_pymavlink():
     plant = MavlinkCodec(VID, PLANT_COMPONENT)
     m = Measurement(5_000_000, 1.0, -2.0, 0.3, 0.9, 0.01)
     good = plant.encode_measurement(m)
-    layout = codec_mod._ODOMETRY
+    layout = layouts_mod._ODOMETRY
     assert frame_msg_id(good) == mav.MAVLINK_MSG_ID_ODOMETRY
     assert layout.unframe(good) is not None
     signed = bytes([good[0], good[1], 1]) + good[3:]
@@ -178,7 +180,7 @@ def test_fast_path_leaves_odd_frames_to_pymavlink():
     bad_crc = bytearray(good)
     bad_crc[-2] ^= 1
     assert layout.unframe(bytes(bad_crc)) is None
-    assert codec_mod._SETPOINT.unframe(good) is None   # another message id
+    assert layouts_mod._SETPOINT.unframe(good) is None   # another message id
 
 
 def test_per_tick_pair_never_reaches_pymavlinks_parser(monkeypatch):
@@ -191,5 +193,5 @@ def test_per_tick_pair_never_reaches_pymavlinks_parser(monkeypatch):
     assert rx.feed_signals(plant.encode_measurement(m)) == [codec_mod.quantize_measurement(m)]
     assert rx.feed_signals(ap.encode_setpoint(sp, VID)) == [codec_mod.quantize_setpoint(sp)]
     assert rx.feed_signals(plant.encode_heartbeat("surface_boat", True)) == []
-    assert rx.last_heartbeat == codec_mod.Heartbeat(11, 0, 1 | 8 | 128, 0, 4, VID, PLANT_COMPONENT)
+    assert rx.last_heartbeat == receiver_mod.Heartbeat(11, 0, 1 | 8 | 128, 0, 4, VID, PLANT_COMPONENT)
     assert rx.counters["bad_data"] == 0 and rx.counters["heartbeat"] == 1

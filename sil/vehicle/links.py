@@ -18,7 +18,8 @@ from __future__ import annotations
 
 from collections import Counter
 
-from comms.mavlink_codec import AUTOPILOT_COMPONENT, MavlinkReceiver
+from comms.mavlink_codec import AUTOPILOT_COMPONENT
+from comms.mavlink_receiver import MavlinkReceiver
 from comms.mavlink_signing import Signer, Verifier
 from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.mavlink_vehicle import VEHICLE_REQUESTS, VehicleCodec, crc_extra_of

@@ -1,5 +1,5 @@
 """The base of every scenario section: strict, frozen, no unknown keys, no NaN/inf; and
-the field types the sections share (runtime/config.py uses them)."""
+the field types the sections share (the runtime/config_*.py section modules use them)."""
 from __future__ import annotations
 
 from typing import Annotated

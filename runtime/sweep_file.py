@@ -94,7 +94,7 @@ def load_sweep_file(path: Path) -> dict:
     try:
         f = SweepFile.model_validate(raw)
     except ValidationError as exc:
-        from runtime.config import format_validation_error
+        from runtime.config_errors import format_validation_error
         raise ConfigError(format_validation_error(exc, SweepFile), source=str(path)) from None
     seeds = f.seeds if isinstance(f.seeds, str) else ",".join(
         str(s) for s in ([f.seeds] if isinstance(f.seeds, int) else f.seeds))

@@ -15,7 +15,7 @@ from autopilot.core.coordination import (LINK_BLOCKS, link_block_rows, normalize
 from autopilot.core.coordinator import ESTIMATORS, CoordinationParams, Coordinator
 from autopilot.core.paths import ConstantSpeed
 from conftest import deliver_due
-from runtime.config import CoordinationCfg
+from runtime.config_control import CoordinationCfg
 
 V = 1.25
 SP = ConstantSpeed(V)

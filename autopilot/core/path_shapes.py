@@ -11,7 +11,7 @@ through, the inner waypoints: at R (1 / cos(turn / 2) - 1) from them, on the ins
 turn (0.41 R at a right angle). The first and last waypoints are on the path.
 
 Error messages name the keys of the ``[path]`` table (``waypoints_m[k]``,
-``turn_radius_m``); runtime/config.py prefixes them with ``path.``.
+``turn_radius_m``); runtime/config_fleet.py prefixes them with ``path.``.
 """
 from __future__ import annotations
 

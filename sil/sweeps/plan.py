@@ -20,7 +20,7 @@ from pathlib import Path
 from runtime.errors import ConfigError
 
 MAX_RUNS = 10_000          # a typo such as --seeds 1-100000000 is refused, not started
-MAX_SEED = 2**63 - 1       # run.seed's range (runtime/config.py)
+MAX_SEED = 2**63 - 1       # run.seed's range (runtime/config_run.py)
 RUN_FILE = "run.json"      # the spec a run was made with, beside its metrics.json
 MODES = ("inprocess", "lockstep")
 _SAFE = re.compile(r"^[A-Za-z0-9._-]+$")

@@ -20,6 +20,7 @@ from autopilot.core.paths import CompositePath
 # the sections live in three modules; Scenario (here) assembles them
 from runtime.config_base import Edge, NonNeg, Pair, Pos, PosPair, Section
 from runtime.config_channel import ChannelCfg
+from runtime.config_params import VehicleId, declared_keys
 from runtime.config_vehicle import ArdupilotCfg, FirmwareCfg, MavlinkCfg, ZenohCfg
 from runtime.errors import ConfigError
 from runtime.vehicle import VehicleParams, load_vehicle
@@ -120,7 +121,7 @@ class InitialCfg(Section):
 
 class VehicleCfg(Section):
     # = MAVLink system id; 255 is the ground station's (sil/vehicle/links.py GCS_SYSTEM)
-    id: Annotated[int, Field(ge=1, le=254)]
+    id: VehicleId
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0
     initial: InitialCfg
@@ -142,10 +143,9 @@ class OuterLoopCfg(Section):
     k_z_per_s: Pos = 5.0
 
 
+@declared_keys("inner_loop")
 class InnerLoopCfg(Section):
-    k_u_N_s_per_m: Pos = 1500.0
-    k_r_N_m_s: Pos = 3000.0
-    derivative_filter_s: Pos = 2.0
+    """Start values of INL_K_U, INL_K_R, INL_DFILT_S (sil/vehicle/firmware/parameters.py)."""
 
 
 class ObserverCfg(Section):

@@ -1,5 +1,7 @@
 """Scenario sections of the vehicles' MAVLink side: signing, the SIL flight controller
-([firmware]), Zenoh authentication ([zenoh]) and the ArduPilot profile ([ardupilot])."""
+([firmware]), Zenoh authentication ([zenoh]) and the ArduPilot profile ([ardupilot]).
+The keys that start a flight-controller parameter come from its declaration
+(sil/vehicle/firmware/parameters.py, via runtime/config_params.py)."""
 from __future__ import annotations
 
 from typing import Annotated, Literal
@@ -7,6 +9,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from runtime.config_base import Section
+from runtime.config_params import declared_keys
 
 
 class SigningCfg(Section):
@@ -31,21 +34,13 @@ class MavlinkCfg(Section):
     tlog_epoch_s: Annotated[int, Field(ge=0)] = 1_767_225_600  # tlog time = this + sim time (2026-01-01)
 
 
+@declared_keys("firmware")
 class FirmwareCfg(Section):
     """The SIL vehicle's flight controller (sil/vehicle/flight_controller.py): the start values of
     its parameters FS_SP_TIMEOUT, FS_HB_TIMEOUT, FS_ACTION, SP_U_MAX, SP_R_MAX,
-    SP_MAX_AHEAD, SP_MAX_AGE, and its ground-station telemetry rates (TEL_*_HZ).
-    1 s without a setpoint is 10 missed control periods (PX4's COM_OF_LOSS_T is 1 s,
-    ArduPilot Rover stops after 3 s); 3 s without a companion HEARTBEAT is 3 missed."""
-
-    setpoint_timeout_s: Annotated[float, Field(ge=0.2, le=60)] = 1.0
-    heartbeat_timeout_s: Annotated[float, Field(ge=1.0, le=60)] = 3.0
-    failsafe_action: Literal["hold", "disarm"] = "hold"
-    # setpoints beyond these are dropped; the paper scenarios need at most 2.35 m/s, 0.55 rad/s
-    setpoint_max_surge_mps: Annotated[float, Field(ge=0.1, le=20)] = 5.0
-    setpoint_max_yaw_rate_rps: Annotated[float, Field(ge=0.01, le=10)] = 2.0
-    setpoint_max_ahead_s: Annotated[float, Field(ge=0, le=10)] = 0.5
-    setpoint_max_age_s: Annotated[float, Field(ge=0.05, le=60)] = 1.0
+    SP_MAX_AHEAD, SP_MAX_AGE. Keys, ranges and defaults are those of the parameter
+    declaration (sil/vehicle/firmware/parameters.py), which also gives the
+    ground-station telemetry rates (TEL_*_HZ)."""
 
 
 class ZenohCfg(Section):
@@ -59,6 +54,7 @@ class ZenohCfg(Section):
     credentials_dir: str = ""
 
 
+@declared_keys("ardupilot")   # face_wp_speed_mps: WP_SPEED (sil/vehicle/firmware/parameters.py)
 class ArdupilotCfg(Section):
     """Driving ArduPilot Rover boats (profile "ardupilot"). The autopilot side: how old the
     vehicle's state may be before it stops commanding, the rate it asks its streams at,
@@ -74,4 +70,3 @@ class ArdupilotCfg(Section):
     bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
     face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
     face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0
-    face_wp_speed_mps: Annotated[float, Field(gt=0, le=20)] = 2.0

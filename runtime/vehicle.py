@@ -1,7 +1,9 @@
 """Vehicle parameter record of eq. (2) and its file format (``configs/vehicles/*.toml``).
 
 Shared by both sides: the plant integrates eq. (2) with it, the autopilot's observer
-uses its sway terms (eq. 6c). Pure data plus a loader; stdlib only.
+uses its sway terms (eq. 6c). Pure data plus a loader; stdlib only, and the pure-data
+parameter declaration (sil/vehicle/firmware/parameters.py): the thrust limits start the
+flight controller's MOT_* parameters and are held to their declared ranges.
 
 The file keys carry their units (``m_kg``, ``N_rr_kg_m2``); this is the only place
 that maps them to the paper's symbols. Reading happens once at start-up, never on
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from runtime.errors import ConfigError
+from sil.vehicle.firmware.parameters import PARAMETERS
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +89,13 @@ _KEYS: dict[str, tuple[str, int]] = {
     "tau_r_max_N_m": ("tau_r_max", +1),
 }
 _TEXT_KEYS = {"name", "parameter_set", "source"}
+# file key -> the flight-controller parameter it starts (its range applies to the key)
+_PARAM_OF_KEY = {p.model_key: p for p in PARAMETERS if p.model_key}
+
+
+def model_value(params: VehicleParams, key: str) -> float:
+    """The value the file key ``key`` (e.g. ``tau_u_max_N``) gave ``params``."""
+    return getattr(params, _KEYS[key][0])
 
 
 def load_vehicle(path: str | Path) -> VehicleParams:
@@ -120,6 +130,9 @@ def vehicle_from_mapping(data: dict, source: str = "vehicle") -> VehicleParams:
             problems.append(f"'{key}' = {v!r}: must be > 0")
         elif sign < 0 and v > 0:
             problems.append(f"'{key}' = {v!r}: must be <= 0 (hydrodynamic derivatives are negative)")
+        elif (p := _PARAM_OF_KEY.get(key)) is not None and not p.low <= v <= p.high:
+            problems.append(f"'{key}' = {v!r}: must be in [{p.low:g}, {p.high:g}] (the range "
+                            f"of the flight-controller parameter {p.name})")
         else:
             values[field] = float(v)
     if problems:

@@ -35,7 +35,7 @@ def test_paper_scenarios_validate(name, strategy, mode):
     ls = load_scenario(PAPER / f"{name}.toml")
     s = ls.scenario
     assert (s.run.name, s.outer_loop.strategy, s.coordination.mode) == (name, strategy, mode)
-    assert s.run.duration_s == 520.0 and s.outer_loop.delta_m == -3.0   # from common.toml
+    assert s.run.duration_s == 520.0 and s.outer_loop.delta_m == -3.0   # common.toml, the default
     assert [v.lane_offset_m for v in s.vehicles] == [0.0, 10.0, -10.0]
     assert s.neighbours_of() == {1: (2, 3), 2: (1,), 3: (1,)}
     assert all(m.m_u == 5540.0 for m in ls.models.values())

@@ -19,12 +19,17 @@ ROOT = Path(__file__).resolve().parent.parent
 # import, from the ground up; a unit's own modules may import each other (without a
 # cycle). A module belongs to the longest unit its name starts with.
 ALLOWED: dict[str, set[str]] = {
+    # the flight controller's parameter declaration: pure data (stdlib only) that the
+    # scenario schema and the firmware both read
+    "sil.vehicle.firmware.parameters": set(),
     "autopilot.core": set(),                                  # pure laws of the paper
-    "runtime": {"autopilot.core"},                            # ground: schema, clocks, files
+    "runtime": {"autopilot.core",                             # ground: schema, clocks, files
+                "sil.vehicle.firmware.parameters"},
     "sil.dynamics": {"runtime"},                              # pure vehicle model
     "comms": {"runtime"},                                     # codecs and transports
     "autopilot": {"autopilot.core", "comms", "runtime"},      # the autopilot node
-    "sil.vehicle": {"sil.dynamics", "comms", "runtime"},      # the simulated vehicle
+    "sil.vehicle": {"sil.dynamics", "comms", "runtime",       # the simulated vehicle
+                    "sil.vehicle.firmware.parameters"},
     "sil.results": {"autopilot", "autopilot.core", "runtime"},
     "sil.figures": {"sil.results", "autopilot", "autopilot.core", "runtime"},
     "sil.runner": {"sil.vehicle", "sil.results", "sil.dynamics", "autopilot",
@@ -208,6 +213,14 @@ def test_pure_math_imports_only_math(module):
     bad = [n for n in imported_names(MODULES[module])
            if not any(_under(n, ok) for ok in PURE_ALLOWED)]
     assert not bad, f"{module} imports {bad}: no I/O, clock or transport here"
+
+
+def test_the_parameter_declaration_is_pure_data():
+    """sil/vehicle/firmware/parameters.py: read by the schema and the firmware alike, it
+    imports no project module and nothing of the standard library but data types."""
+    names = imported_names(MODULES["sil.vehicle.firmware.parameters"])
+    bad = sorted(n for n in names if n.split(".")[0] not in {"__future__", "dataclasses", "typing"})
+    assert not bad, f"the parameter declaration imports {bad}: it is data"
 
 
 def test_only_comms_imports_pymavlink_and_zenoh():

@@ -6,7 +6,9 @@ import math
 import numpy as np
 
 from runtime.config import LoadedScenario
+from runtime.vehicle import model_value
 from sil.dynamics.inner_loop import InnerLoopGains
+from sil.vehicle.firmware.parameters import PARAMETERS
 from sil.vehicle.firmware.params import ParamTable
 from sil.vehicle.flight_controller import FlightController, param_specs
 from sil.vehicle.plant import PlantNode, SensorNoise
@@ -40,17 +42,23 @@ def plant_node(loaded: LoadedScenario, vehicle_id: int) -> PlantNode:
     )
 
 
-# ground-station stream rates at start [Hz] (parameters TEL_*_HZ change them)
-GCS_TELEMETRY_HZ = {"TEL_HB_HZ": 1.0, "TEL_SYS_HZ": 1.0, "TEL_GPS_HZ": 2.0, "TEL_GPOS_HZ": 2.0,
-                    "TEL_LPOS_HZ": 2.0, "TEL_ATT_HZ": 4.0, "TEL_VFR_HZ": 2.0, "TEL_HOME_HZ": 0.2}
+def start_values(loaded: LoadedScenario, vehicle_id: int) -> dict[str, float | str]:
+    """Each declared parameter's start value (sil/vehicle/firmware/parameters.py) that
+    the scenario gives: its key's ("vehicles.id": this vehicle's entry), or its vehicle
+    file key's. The others start at their declared defaults."""
+    scn = loaded.scenario
+    vehicle = next(v for v in scn.vehicles if v.id == vehicle_id)
+    out: dict[str, float | str] = {}
+    for p in PARAMETERS:
+        if p.key:
+            section, _, field = p.key.partition(".")
+            held = vehicle if section == "vehicles" else getattr(scn, section)
+            out[p.name] = getattr(held, field)
+        elif p.model_key:
+            out[p.name] = model_value(loaded.models[vehicle_id], p.model_key)
+    return out
 
 
 def flight_controller(loaded: LoadedScenario, vehicle_id: int) -> FlightController:
-    scn = loaded.scenario
-    p = loaded.models[vehicle_id]
-    il = scn.inner_loop
-    gains = InnerLoopGains(il.k_u_N_s_per_m, il.k_r_N_m_s, il.derivative_filter_s)
-    stock = next(v for v in scn.vehicles if v.id == vehicle_id).profile == "ardupilot"
-    return FlightController(ParamTable(param_specs(
-        vehicle_id, gains, p.tau_u_max, p.tau_r_max, scn.firmware, GCS_TELEMETRY_HZ,
-        scn.ardupilot.face_wp_speed_mps if stock else None)))
+    profile = next(v for v in loaded.scenario.vehicles if v.id == vehicle_id).profile
+    return FlightController(ParamTable(param_specs(profile, start_values(loaded, vehicle_id))))

@@ -5,62 +5,42 @@ Shared by the plant process (which adds MAVLink) and the in-process mode (which
 calls it directly), so both go through the same arming, mode and guard rules and a
 lockstep run stays equal to an in-process one. No I/O, no clock: time is passed in.
 
-Parameters (names <= 16 characters, ranges inclusive; defaults from the scenario):
-inner-loop gains, thruster limits, failsafe timeouts and action, the setpoint
-envelope, and the ground-station telemetry rates.
+Parameters (declared in sil/vehicle/firmware/parameters.py; start values from the
+scenario): inner-loop gains, thruster limits, failsafe timeouts and action, the
+setpoint envelope, and the ground-station telemetry rates.
 """
 from __future__ import annotations
 
 import dataclasses
+from typing import Mapping
 
 from runtime.signals import Setpoint
 from sil.dynamics.inner_loop import InnerLoopGains
+from sil.vehicle.firmware.parameters import BY_NAME, PARAMETERS, TELEMETRY_PARAMS
 from sil.vehicle.firmware.params import ParamSpec, ParamTable
 from sil.vehicle.firmware.setpoint_guard import Envelope, setpoint_drop_reason
 from sil.vehicle.firmware.state import FailsafeConfig, Mode, VehicleState
 
-FAILSAFE_ACTIONS = ("hold", "disarm")   # FS_ACTION 0, 1
-# ground-station streams: parameter name -> MAVLink message
-TELEMETRY_PARAMS = {"TEL_HB_HZ": "HEARTBEAT", "TEL_SYS_HZ": "SYS_STATUS", "TEL_GPS_HZ": "GPS_RAW_INT",
-                    "TEL_GPOS_HZ": "GLOBAL_POSITION_INT", "TEL_LPOS_HZ": "LOCAL_POSITION_NED",
-                    "TEL_ATT_HZ": "ATTITUDE", "TEL_VFR_HZ": "VFR_HUD", "TEL_HOME_HZ": "HOME_POSITION"}
+__all__ = ["FAILSAFE_ACTIONS", "TELEMETRY_PARAMS", "FlightController", "param_specs"]
+
+FAILSAFE_ACTIONS = BY_NAME["FS_ACTION"].choices   # FS_ACTION 0, 1: "hold", "disarm"
 
 
-def param_specs(vehicle_id: int, gains: InnerLoopGains, tau_u_max: float, tau_r_max: float,
-                fw, telemetry: dict[str, float], wp_speed: float | None = None) -> list[ParamSpec]:
-    """The table a GCS sees. ``fw``: the scenario's [firmware] section; ``telemetry``:
-    default rate [Hz] per parameter name of TELEMETRY_PARAMS; ``wp_speed`` [m/s]: the
-    ArduPilot face's WP_SPEED (its system id parameter is then MAV_SYSID, as Rover's)."""
-    r = "REAL32"
-    specs = [
-        ParamSpec("SYSID_THISMAV" if wp_speed is None else "MAV_SYSID", "INT32", vehicle_id,
-                  vehicle_id, vehicle_id, "", "MAVLink system id (= vehicle id; fixed by the scenario)"),
-        ParamSpec("INL_K_U", r, gains.k_u, 1.0, 1e6, "N s/m", "inner loop surge-speed gain k_u"),
-        ParamSpec("INL_K_R", r, gains.k_r, 1.0, 1e6, "N m s", "inner loop yaw-rate gain k_r"),
-        ParamSpec("INL_DFILT_S", r, gains.tau_filter_s, 0.05, 60.0, "s",
-                  "time constant of the setpoint-derivative filter"),
-        ParamSpec("MOT_TAU_U_MAX", r, tau_u_max, 1.0, 1e7, "N", "surge thrust limit"),
-        ParamSpec("MOT_TAU_R_MAX", r, tau_r_max, 1.0, 1e7, "N m", "yaw torque limit"),
-        ParamSpec("FS_SP_TIMEOUT", r, fw.setpoint_timeout_s, 0.2, 60.0, "s",
-                  "GUIDED: no valid setpoint for this long -> failsafe"),
-        ParamSpec("FS_HB_TIMEOUT", r, fw.heartbeat_timeout_s, 1.0, 60.0, "s",
-                  "GUIDED: no companion HEARTBEAT for this long -> failsafe"),
-        ParamSpec("FS_ACTION", "INT32", FAILSAFE_ACTIONS.index(fw.failsafe_action), 0, 1, "",
-                  "failsafe action: 0 HOLD, 1 HOLD and disarm"),
-        ParamSpec("SP_U_MAX", r, fw.setpoint_max_surge_mps, 0.1, 20.0, "m/s",
-                  "setpoints with |surge| above this are dropped"),
-        ParamSpec("SP_R_MAX", r, fw.setpoint_max_yaw_rate_rps, 0.01, 10.0, "rad/s",
-                  "setpoints with |yaw rate| above this are dropped"),
-        ParamSpec("SP_MAX_AHEAD", r, fw.setpoint_max_ahead_s, 0.0, 10.0, "s",
-                  "setpoints stamped further ahead of the vehicle clock are dropped"),
-        ParamSpec("SP_MAX_AGE", r, fw.setpoint_max_age_s, 0.05, 60.0, "s",
-                  "setpoints stamped further behind the vehicle clock are dropped"),
-    ]
-    specs += [ParamSpec(name, r, telemetry[name], 0.0, 50.0, "Hz", f"GCS rate of {msg}")
-              for name, msg in TELEMETRY_PARAMS.items()]
-    if wp_speed is not None:
-        specs.append(ParamSpec("WP_SPEED", r, wp_speed, 0.1, 20.0, "m/s",
-                               "GUIDED speed limit (ArduPilot Rover)"))
+def param_specs(face: str, start: Mapping[str, float | str]) -> list[ParamSpec]:
+    """The table a GCS sees on a vehicle of profile ``face`` ("sil", or "ardupilot": the
+    ArduPilot face, whose system id parameter is MAV_SYSID and which has WP_SPEED):
+    that face's parameters as declared (sil/vehicle/firmware/parameters.py), in their
+    order, each starting at ``start[name]`` (an enum's choice by name) or else at its
+    declared default. A fixed parameter's range is its start value."""
+    specs = []
+    for p in PARAMETERS:
+        if face not in p.faces:
+            continue
+        value = start.get(p.name, p.default)
+        if p.choices and isinstance(value, str):
+            value = p.choices.index(value)
+        low, high = (value, value) if p.fixed else (p.low, p.high)
+        specs.append(ParamSpec(p.name, p.kind, value, low, high, p.unit, p.text))
     return specs
 
 

@@ -1,1 +1,2 @@
-"""The SIL vehicle's flight-controller logic: state machine, parameters, setpoint guard. Pure: no I/O, no clock."""
+"""The SIL vehicle's flight-controller logic: state machine, parameters (declared in
+parameters.py, held by the table of params.py), setpoint guard. Pure: no I/O, no clock."""

@@ -1,4 +1,6 @@
-"""The SIL vehicle's parameter table, as a GCS reads and sets it over MAVLink.
+"""The SIL vehicle's parameter table, as a GCS reads and sets it over MAVLink. Its specs
+are the parameter declaration's (sil/vehicle/firmware/parameters.py, through
+sil/vehicle/flight_controller.py); these rules hold for any spec.
 
 Pure: time is the ``t_s`` argument [s of sim time]; no I/O, no clock.
 
@@ -9,10 +11,10 @@ Rules:
   low and high are whole numbers. Otherwise ``ParamTable`` raises ValueError.
 - Values are held as IEEE float32 (PARAM_VALUE carries float32); they start at
   float32(default).
-- set() refuses an unknown name, a non-finite value, a non-whole INT32 value, and a
-  value outside [low, high]; a refused set changes nothing and records nothing. The
-  range test compares float32 values, so the float32 image of a bound (what a GCS
-  echoes back) is inside the range.
+- set() refuses an unknown name, a value that is not a number (a string, a bool), a
+  non-finite value, a non-whole INT32 value, and a value outside [low, high]; a
+  refused set changes nothing and records nothing. The range test compares float32
+  values, so the float32 image of a bound (what a GCS echoes back) is inside the range.
 - An accepted set stores float32(value) and records a ParamChange if the stored value
   changed; setting the current value is accepted and records nothing.
 - Texts are ASCII, at most 50 chars (they become STATUSTEXTs).
@@ -141,6 +143,8 @@ class ParamTable:
         if spec is None:
             return SetResult(False, math.nan, _text(f"Unknown parameter {name}"))
         try:
+            if isinstance(value, (str, bytes, bytearray, bool)):   # no "1.5", no True
+                raise TypeError(value)
             value = float(value)
         except (TypeError, ValueError):
             return SetResult(False, self._values[name], _text(f"{name}: value not a number"))

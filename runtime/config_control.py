@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from runtime.config_base import NonNeg, Pos, PosPair, Section
+from runtime.config_params import declared_keys
 
 
 class OuterLoopCfg(Section):
@@ -17,10 +18,9 @@ class OuterLoopCfg(Section):
     k_z_per_s: Pos = 5.0
 
 
+@declared_keys("inner_loop")
 class InnerLoopCfg(Section):
-    k_u_N_s_per_m: Pos = 1500.0
-    k_r_N_m_s: Pos = 3000.0
-    derivative_filter_s: Pos = 2.0
+    """Start values of INL_K_U, INL_K_R, INL_DFILT_S (sil/vehicle/firmware/parameters.py)."""
 
 
 class ObserverCfg(Section):

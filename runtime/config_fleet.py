@@ -11,6 +11,7 @@ from pydantic import Field, model_validator
 from autopilot.core.path_shapes import shape, waypoint_corners
 from autopilot.core.paths import CompositePath
 from runtime.config_base import Edge, Pair, Pos, Section
+from runtime.config_params import VehicleId
 
 
 class PathCfg(Section):
@@ -69,7 +70,7 @@ class InitialCfg(Section):
 
 class VehicleCfg(Section):
     # = MAVLink system id; 255 is the ground station's (sil/vehicle/links.py GCS_SYSTEM)
-    id: Annotated[int, Field(ge=1, le=254)]
+    id: VehicleId
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0
     initial: InitialCfg

@@ -15,6 +15,7 @@ from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_SET_MESS
 from runtime.node_io import Stalled
 
 RETRY_S = 0.5
+CONNECT_S = 30.0      # the bring-up of our own vehicle, each step, must succeed within this
 LANE_STEP_M = 10.0     # mission waypoints along the lane every this many metres of centre lane
 KEEP = frozenset({"COMMAND_ACK", "STATUSTEXT", "MISSION_REQUEST_INT", "MISSION_REQUEST",
                   "MISSION_ACK"})
@@ -135,7 +136,7 @@ class BringUp:
         raise Stalled(f"autopilot {self.proc.vid}: no {what} in {self.timeout_s:.0f} s")
 
     def run_stock(self, streams, rate_hz: float) -> float:
-        """ArduPilot Rover (autopilot/ardupilot.py): streams, EKF origin, arm, GUIDED,
+        """ArduPilot Rover (autopilot/profiles/ardupilot.py): streams, EKF origin, arm, GUIDED,
         each retried until the vehicle is ready. Returns the vehicle's WP_SPEED [m/s]."""
         self.wait_heartbeat()
         wp_speed = self.read_param("WP_SPEED")

@@ -21,15 +21,16 @@ from __future__ import annotations
 
 import time
 
-from autopilot import ardupilot, companion
+from autopilot import companion
+from autopilot.profiles import side_for
 from autopilot.build import autopilot_node
-from autopilot.plausibility import AHEAD_TICKS, measurement_drop_reason
+from autopilot.step import AutopilotStep
 from autopilot.timing import RESEND_READY_S, LockstepTime, RealtimeTime
 from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
 from comms.link_signing import link_signing
 from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, VehicleCodec
-from comms.messages import LOST, STOP, DecodeError, GammaMessage, InboxFilter, decode, encode
+from comms.messages import LOST, STOP, GammaMessage, encode
 from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
@@ -40,7 +41,7 @@ from runtime.node_io import RowLog, Stalled
 from runtime.signals import Measurement, Setpoint
 
 RESEND_S = 0.05        # re-send the last setpoint after this much silence from the plant
-CONNECT_S = 30.0
+CONNECT_S = companion.CONNECT_S   # the router, then the vehicle, must answer within this
 SHUTDOWN_S = 10.0      # disarm and shutdown at the end of a run until the path end, each
 NAMED_VALUES = (("gamma", 0), ("v_tilde", 2), ("gamma_dot", 1))  # Telemetry indices
 
@@ -56,8 +57,6 @@ class AutopilotProcess(Node):
         self.n_ticks = scn.run_ticks()   # the fixed duration's, or the cap's
         self.realtime_priority = scn.run.realtime_priority
         self.until_path_end = scn.until_path_end
-        self.path_length = scn.path_length_m()
-        self.arrival: int | None = None   # the tick whose step took the target to the end
         self.stop_requested = False       # real time: the router's STOP came
         self.hb_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.heartbeat_hz))
         self.tel_every = max(1, round(scn.run.control_rate_hz / scn.mavlink.telemetry_hz))
@@ -67,18 +66,14 @@ class AutopilotProcess(Node):
             tlog.parent.mkdir(parents=True, exist_ok=True)
         # the vehicle, not this companion, talks to a ground station (sil/vehicle/links.py)
         signing = link_signing(loaded, run_dir).get("companion", {})
-        self.profile = next(v for v in scn.vehicles if v.id == vehicle_id).profile
-        self.stock = ardupilot.StockState(
-            (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg), scn.ardupilot.state_max_age_s,
-            scn.ardupilot.water_speed) if self.profile == "ardupilot" else None
-        self.stock_cfg = scn.ardupilot
-        self.needed_speed = scn.path.speed_mps * (1.0 + max(abs(v.lane_offset_m) for v in scn.vehicles)
-                                                  / scn.path.turn_radius_m)  # outer lane on turns
+        # what this autopilot drives (autopilot/profiles/): bring-up, kept state, its loop
+        self.side = side_for(next(v for v in scn.vehicles if v.id == vehicle_id).profile)(scn)
+        self.stock = self.side.state    # a stock boat's state from its streams, or None
         self.port = MavlinkPort(vehicle_id, AUTOPILOT_COMPONENT,
                                 autopilot_address(scn, vehicle_id), plant_address(scn, vehicle_id),
                                 tlog, scn.mavlink.tlog_epoch_s * 1_000_000,
                                 wanted=frozenset({"ODOMETRY", "HEARTBEAT"}),
-                                keep=companion.KEEP | (ardupilot.KEEP if self.stock else frozenset()),
+                                keep=companion.KEEP | self.side.keep,
                                 codec=VehicleCodec(vehicle_id, AUTOPILOT_COMPONENT,
                                                    scn.mavlink.vehicle_type), **signing)
         # CPF values for a ground station go to the vehicle, which forwards them (only
@@ -94,16 +89,17 @@ class AutopilotProcess(Node):
                                connect_timeout_s=CONNECT_S,
                                auth=node_auth(loaded, run_dir, f"vehicle-{vehicle_id}"))
         others = [v.id for v in scn.vehicles if v.id != vehicle_id]
-        self.filter = InboxFilter(vehicle_id, others, self.node.cfg.gamma0, scn.max_gamma_rate_mps())
+        # the intake and the node's step, as in-process mode runs them (autopilot/step.py)
+        self.intake = AutopilotStep(self.node, others, scn.max_gamma_rate_mps(),
+                                    scn.path_length_m(), self.timing.kinds)
+        self.filter = self.intake.filter
         self.rows = RowLog(run_dir, f"autopilot-{vehicle_id}")      # (tick, *telemetry)
         self.estimates = RowLog(run_dir, f"estimates-{vehicle_id}")  # (tick, j, own, other)
         self.arrived: list[GammaMessage | None] = []  # rx payloads not yet taken (None: dropped)
         self.taken = 0                                # rx payloads handed to ticks so far
         self.measurements: dict[int, Measurement] = {}
-        self.last_used: Measurement | None = None     # the measurement the last tick used
-        self.last_used_wall = 0.0
+        self.last_used_wall = 0.0                     # when the last tick ran (wall clock)
         self.last_k = -1                              # real time: the last tick run
-        self.measurement_drops: dict[str, int] = {}   # autopilot/plausibility.py reasons
         self.last_setpoint = b""
         self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0}
         # lockstep: where the wall time went (waits for the router and for the plant, own work)
@@ -115,17 +111,9 @@ class AutopilotProcess(Node):
         payloads = self.bus.receive(timeout_s)
         now = self.timing.now_s(self.node.tick)
         for payload in payloads:
-            msg = None
-            try:
-                msg = decode(payload)
-            except DecodeError:
-                self.filter.dropped["malformed"] += 1
-            # STOP ends a real-time run; lockstep ends with the END clock mark
-            if msg is not None and msg.kind not in self.timing.kinds:
-                self.filter.dropped["unexpected_kind"] += 1
-                msg = None
-            ok = msg is not None and self.filter.accept(msg, now)
-            if ok and msg.kind == STOP:
+            msg = self.intake.payload(payload, now)
+            ok = msg is not None
+            if ok and msg.kind == STOP:   # real time's end (lockstep ends with END marks)
                 if not self.stop_requested:
                     print(f"autopilot {self.vid}: the router ends the run (every target has "
                           "reached the end of the path)", flush=True)
@@ -139,20 +127,13 @@ class AutopilotProcess(Node):
 
     def drain_mavlink(self, timeout_s: float) -> bool:
         signals = self.port.signals(timeout_s)
-        last = self.last_used
-        max_tick = (-1 if last is None else last.t_us // self.dt_us) + 1 + AHEAD_TICKS
-        if last is not None:   # real time: ticks pass on the wall clock
-            max_tick += self.timing.measurement_horizon(self.last_used_wall)
+        last = self.intake.last
+        # real time: ticks pass on the wall clock too
+        max_tick = self.intake.max_tick(
+            0 if last is None else self.timing.measurement_horizon(self.last_used_wall))
         for s in signals:
             if isinstance(s, Measurement):
-                tick = s.t_us // self.dt_us
-                if tick in self.measurements or (last is not None and s == last):
-                    continue          # the same measurement again (the plant re-sends)
-                why = measurement_drop_reason(s, self.dt_us, last, max_tick)
-                if why is None:
-                    self.measurements[tick] = s
-                else:
-                    self.measurement_drops[why] = self.measurement_drops.get(why, 0) + 1
+                self.intake.offer(s, max_tick, self.measurements)
         return bool(signals)
 
     def released(self, k: int) -> bool:
@@ -248,16 +229,15 @@ class AutopilotProcess(Node):
         self.timing.finish(self)
 
     def run_realtime(self) -> dict:
-        if self.stock is None:
-            return super().run_realtime()
-        return ardupilot.run_stock(self)   # a stock boat: its own fixed-rate loop
+        """The profile's own loop where it has one (a stock boat's), else the base's."""
+        return self.side.run_realtime(self) or super().run_realtime()
 
     def report(self, loop: dict | None) -> None:
         if loop is not None:
             loop = dict(loop, **self.timing.loop_extra(self.time_split))
         stats = {"broadcasts": self.node.broadcasts, "counts": self.counts,
-                 "arrival_tick": self.arrival,
-                 "measurement_drops": self.measurement_drops,
+                 "arrival_tick": self.intake.arrival,
+                 "measurement_drops": self.intake.measurement_drops,
                  "loop_wall_s": (loop or {}).get("wall_s"),
                  "inbox_dropped": dict(self.filter.dropped), "inbox_accepted": self.filter.accepted,
                  "clock": self.timing.counters(),
@@ -277,11 +257,9 @@ class AutopilotProcess(Node):
     def tick(self, k: int, meas: Measurement, inbox: list[GammaMessage], command: bool = True) -> None:
         """One control tick; ``command`` False (a stock vehicle handed over to a person):
         the node steps, its messages go out, no setpoint does."""
-        self.last_used, self.last_used_wall = meas, time.monotonic()
+        self.last_used_wall = time.monotonic()
         self.port.now_us = meas.t_us
-        sp, outbox, telemetry = self.node.step(meas, inbox)
-        if self.arrival is None and self.node.gamma >= self.path_length:   # gamma(t_k+1)
-            self.arrival = k
+        sp, outbox, telemetry = self.intake.step(k, meas, inbox)
         codec = self.port.codec
         for msg in outbox:
             self.bus.send(encode(msg))
@@ -302,31 +280,20 @@ class AutopilotProcess(Node):
     def ready(self, k: int) -> None:
         """Progress to the router (lockstep: READY on the clock; real time: on Zenoh);
         it says 1 + the arrival tick once the target has reached the path's end."""
-        arrived = 0 if self.arrival is None or self.arrival >= k else self.arrival + 1
+        arrival = self.intake.arrival
+        arrived = 0 if arrival is None or arrival >= k else arrival + 1
         self.timing.ready(self.bus, k, arrived)
 
     def heartbeat_packet(self) -> bytes:
         return self.port.codec.encode_heartbeat(self.mav_type, is_plant=False)
 
     def bring_up(self) -> None:
-        """Mission upload, arming, GUIDED (autopilot/companion.py); a stock ArduPilot boat:
-        its state streams, EKF origin, arming and GUIDED, retried while it boots."""
+        """The profile's bring-up (autopilot/profiles/), each step confirmed by its ACK and
+        re-sent on silence (autopilot/companion.py)."""
         t0 = time.monotonic()
-        if self.stock is not None:
-            cfg = self.stock_cfg
-            streams = ardupilot.STATE_STREAMS + ((ardupilot.VFR_HUD,) if cfg.water_speed == "measured" else ())
-            wp_speed = companion.BringUp(self, self.port.codec, cfg.bring_up_timeout_s).run_stock(
-                streams, cfg.stream_rate_hz)
-            if wp_speed < self.needed_speed:
-                print(f"autopilot {self.vid}: warning: WP_SPEED = {wp_speed:g} m/s caps the speed; "
-                      f"the outer lane needs {self.needed_speed:.2f} m/s on turns", flush=True)
-            print(f"autopilot {self.vid}: ArduPilot boat armed, GUIDED in "
-                  f"{time.monotonic() - t0:.1f} s", flush=True)
-            return
-        companion.BringUp(self, self.port.codec, CONNECT_S).run(self.mission)
-        self.port.receiver.keep = frozenset()   # started: acks and texts are no longer kept
-        print(f"autopilot {self.vid}: mission uploaded ({len(self.mission)} items), armed, GUIDED "
-              f"in {time.monotonic() - t0:.2f} s", flush=True)
+        done = self.side.bring_up(self, lambda timeout_s: companion.BringUp(
+            self, self.port.codec, timeout_s))
+        print(f"autopilot {self.vid}: {done} in {time.monotonic() - t0:.2f} s", flush=True)
 
     def await_measurement(self, n: int) -> None:
         self.wait(f"final measurement {n}", lambda: n in self.measurements, self.resend_or_poll)

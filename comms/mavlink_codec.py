@@ -103,10 +103,7 @@ def quantize_measurement(m: Measurement) -> Measurement:
     half = 0.5 * wrap_pi(m.heading_rad)
     x, y, w, z, u, r = _F32x6.unpack(_F32x6.pack(m.x_m, m.y_m, math.cos(half), math.sin(half),
                                                  m.surge_mps, m.yaw_rate_rps))
-    out = Measurement(int(m.t_us), x, y, _heading_from_q((w, 0.0, 0.0, z)), u, r)
-    if not all(math.isfinite(v) for v in out[1:]):
-        raise ValueError("non-finite measurement")
-    return out
+    return Measurement(int(m.t_us), x, y, _heading_from_q((w, 0.0, 0.0, z)), u, r)
 
 
 def quantize_setpoint(sp: Setpoint) -> Setpoint:

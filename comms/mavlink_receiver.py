@@ -51,7 +51,9 @@ def _setpoint(time_boot_ms: int, vx: float, yaw_rate: float, mask: int, frame: i
 
 
 def measurement_from_msg(msg: Any) -> Measurement:
-    """ODOMETRY (LOCAL_NED / BODY_FRD) -> Measurement; ValueError otherwise."""
+    """ODOMETRY (LOCAL_NED / BODY_FRD) -> Measurement; ValueError otherwise. Its content
+    (finite, within the envelope, plausible in time and place) is for the autopilot's
+    intake to judge and count (autopilot/step.py), in every mode alike."""
     if msg.get_type() != "ODOMETRY":
         raise ValueError(f"not a measurement: {msg.get_type()}")
     return _measurement(msg.time_usec, msg.x, msg.y, msg.q, msg.vx, msg.yawspeed,
@@ -62,10 +64,7 @@ def _measurement(time_usec: int, x: float, y: float, q: Any, vx: float, yawspeed
                  frame_id: int, child_frame_id: int) -> Measurement:
     if frame_id != _mav.MAV_FRAME_LOCAL_NED or child_frame_id != _mav.MAV_FRAME_BODY_FRD:
         raise ValueError(f"unsupported frames {frame_id}/{child_frame_id}")
-    out = Measurement(time_usec, x, y, _heading_from_q(q), vx, yawspeed)
-    if not all(math.isfinite(v) for v in out[1:]):
-        raise ValueError("non-finite measurement")
-    return out
+    return Measurement(time_usec, x, y, _heading_from_q(q), vx, yawspeed)
 
 
 class Heartbeat(NamedTuple):
@@ -85,7 +84,7 @@ class MavlinkReceiver:
     """Datagram parser that never raises. ``counters`` (a Counter) holds: datagrams,
     messages, bad_data (junk, bad CRC, truncated), wrong_system, and from
     ``to_signal``: measurement, setpoint, heartbeat, ignored (other types, also
-    broken down in ``ignored_types``), unsupported (wrong frame/mask, non-finite),
+    broken down in ``ignored_types``), unsupported (wrong frame/mask, a non-finite setpoint),
     wrong_target (a setpoint addressed to another system or component).
 
     With ``expected_system`` set, packets from any other system id (another vehicle,

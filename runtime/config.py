@@ -24,7 +24,7 @@ from runtime.config_files import _one_length, read_with_base
 from runtime.config_fleet import PathCfg, TopologyCfg, VehicleCfg
 from runtime.config_run import EndpointsCfg, RunCfg
 from runtime.config_vehicle import ArdupilotCfg, FirmwareCfg, MavlinkCfg, ZenohCfg
-from runtime.config_world import EnvironmentCfg, NoiseCfg
+from runtime.config_world import EnvironmentCfg, FaultsCfg, NoiseCfg
 from runtime.errors import ConfigError
 from runtime.vehicle import VehicleParams, load_vehicle
 
@@ -41,6 +41,7 @@ class Scenario(Section):
     coordination: CoordinationCfg = CoordinationCfg()
     environment: EnvironmentCfg = EnvironmentCfg()
     noise: NoiseCfg = NoiseCfg()
+    faults: FaultsCfg = FaultsCfg()
     endpoints: EndpointsCfg = EndpointsCfg()
     mavlink: MavlinkCfg = MavlinkCfg()
     firmware: FirmwareCfg = FirmwareCfg()
@@ -92,6 +93,10 @@ class Scenario(Section):
                              "mode = 'event' and a per-link estimator (anchor, per_link, "
                              f"degree or nominal), not mode = {c.mode!r} with estimator = "
                              f"{c.estimator!r} (Sec. 4.3: one estimation block per link)")
+        strangers = sorted({f.vehicle for f in self.faults.measurements} - set(ids))
+        if strangers:
+            raise ValueError(f"faults.measurements: vehicles {strangers} are not in the scenario "
+                             f"(vehicles: {sorted(ids)})")
         if any(v.profile == "ardupilot" for v in self.vehicles) and \
                 self.mavlink.vehicle_type != "surface_boat":
             raise ValueError("vehicles with profile = 'ardupilot' are ArduPilot Rover boats: "

@@ -74,7 +74,7 @@ class VehicleCfg(Section):
     model: str                                # vehicle file, relative to the scenario
     lane_offset_m: Annotated[float, Field(ge=-1000, le=1000)] = 0.0
     initial: InitialCfg
-    # what the autopilot drives (autopilot/ardupilot.py): "sil" = our plant (ODOMETRY in sim
+    # what the autopilot drives (autopilot/profiles/ardupilot.py): "sil" = our plant (ODOMETRY in sim
     # time, lockstep-capable); "ardupilot" = a stock ArduPilot Rover boat (real time only;
     # in SIL the plant presents that face)
     profile: Literal["sil", "ardupilot"] = "sil"

@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from autopilot.ardupilot import StockState
+from autopilot.profiles.ardupilot import StockState
 from comms.mavlink_udp import UdpEndpoint
 from comms.mavlink_vehicle import VehicleCodec, parse_request
 from runtime.config import load_scenario

@@ -78,7 +78,9 @@ class PlantProcess(Node):
         self.boot_t0 = time.monotonic()          # the flight controller's boot clock
         profile = next(v for v in scn.vehicles if v.id == vehicle_id).profile
         self.face = face_for(profile)(scn.ardupilot, lambda: time.monotonic() - self.boot_t0)
-        self.vehicle = VehicleStep(self.node, self.fc, self.face)
+        self.vehicle = VehicleStep(self.node, self.fc, self.face, self.dt_us,
+                                   [(f.tick, f.kind) for f in scn.faults.measurements
+                                    if f.vehicle == vehicle_id])
         stock = self.face.codec_stock
         (run_dir / "mavlink").mkdir(parents=True, exist_ok=True)
         self.tlog = TlogWriter(run_dir / "mavlink" / f"fc-{vehicle_id}.tlog",

@@ -5,7 +5,8 @@ A control tick (``control_tick``; lockstep and in-process): the vehicle's own ch
 (failsafes, or the face's timeouts), the setpoint through the face and the guard, the
 references the flight controller gives the inner loop, then the dynamics over one control
 period [t_k, t_k+1] at the plant rate. Real time runs the same pieces one plant step at a
-time (``check``, ``accept``, ``references``), taking setpoints as they come.
+time (``check``, ``accept``, ``references``), taking setpoints as they come. What the
+sensors send each tick (``measurements``) includes the scenario's forged samples.
 """
 from __future__ import annotations
 
@@ -13,11 +14,21 @@ from runtime.signals import Measurement, Setpoint
 
 
 class VehicleStep:
-    def __init__(self, plant, fc, face):
+    def __init__(self, plant, fc, face, dt_us: int, faults=()):
         """``plant``: a PlantNode (sil/vehicle/plant.py); ``fc``: its FlightController;
-        ``face``: the profile's face (sil/vehicle/faces/)."""
-        self.plant, self.fc, self.face = plant, fc, face
+        ``face``: the profile's face (sil/vehicle/faces/); ``dt_us``: the control period;
+        ``faults``: the scenario's measurement faults of this vehicle (tick, kind)."""
+        self.plant, self.fc, self.face, self.dt_us = plant, fc, face, dt_us
+        self.faults: dict[int, list[str]] = {}
+        for tick, kind in faults:
+            self.faults.setdefault(tick, []).append(kind)
         self.said: list[str] = []   # the face's texts for the links (a timeout), not yet sent
+
+    def measurements(self, k: int) -> list[Measurement]:
+        """What the sensors send for tick k (the plant at t_k): the scenario's forged
+        samples of tick k first, then the genuine one."""
+        m = self.plant.measurement()
+        return [forged_measurement(m, kind, self.dt_us) for kind in self.faults.get(k, ())] + [m]
 
     def now_s(self) -> float:
         return self.plant.t_us * 1e-6
@@ -50,3 +61,18 @@ class VehicleStep:
         self.check()
         self.accept(sp)
         return self.plant.advance(*self.references())
+
+
+def forged_measurement(m: Measurement, kind: str, dt_us: int) -> Measurement:
+    """A sensor fault of the scenario's [faults] (runtime/config_world.py): ``m`` made
+    wrong in the way ``kind`` names (a NaN position, a surge of 1000 m/s, 10 km east,
+    stamped 1000 ticks ahead)."""
+    if kind == "non_finite":
+        return m._replace(x_m=float("nan"), y_m=float("nan"))
+    if kind == "envelope":
+        return m._replace(surge_mps=1000.0)
+    if kind == "jump":
+        return m._replace(y_m=m.y_m + 10_000.0)
+    if kind == "future":
+        return m._replace(t_us=m.t_us + 1000 * dt_us)
+    raise ValueError(f"unknown measurement fault {kind!r}")

@@ -53,7 +53,10 @@ class SilFace:
         link = plant.links["companion"]
         codec = link.codec
         names = plant.server.requested["companion"]
-        plant.last_packet = codec.encode_measurement(plant.node.measurement())
+        *forged, m = plant.vehicle.measurements(k)   # the scenario's sensor faults first
+        for bad in forged:
+            link.send(codec.encode_measurement(bad))
+        plant.last_packet = codec.encode_measurement(m)
         link.send(plant.last_packet)
         rates = plant.server.rates["companion"]
         if rates.rates:   # streams the companion asked for (SET_MESSAGE_INTERVAL)

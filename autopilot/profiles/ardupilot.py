@@ -40,6 +40,7 @@ import time
 from typing import NamedTuple
 
 from autopilot.core.observer import surge_from_ground_velocity
+from autopilot.plausibility import MAX_RANGE_M, MAX_SPEED_MPS, MAX_YAW_RATE_RPS
 from comms.mavlink_codec import PLANT_COMPONENT, local_from_global
 from comms.mavlink_vehicle import CUSTOM_MODES, MODE_FLAG_ARMED, STREAM_NUMBERS
 from runtime.clock import FixedRateLoop
@@ -49,10 +50,9 @@ GUIDED_MODE = CUSTOM_MODES["surface_boat"]["GUIDED"]          # Rover: 15
 STATE_STREAMS = tuple(STREAM_NUMBERS[n] for n in (
     "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN"))
 VFR_HUD = STREAM_NUMBERS["VFR_HUD"]
-# plausibility of a stock vehicle's state: anything beyond is dropped and counted
-MAX_RANGE_M = 100_000.0      # from the EKF origin, and of the EKF origin from the scenario's
-MAX_SPEED_MPS = 20.0
-MAX_YAW_RATE_RPS = 10.0
+# plausibility of a stock vehicle's state: the envelope every measurement is held to
+# (autopilot/plausibility.py); anything beyond is dropped and counted. MAX_RANGE_M also
+# bounds the EKF origin's distance from the scenario's.
 KEEP = frozenset({"COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "LOCAL_POSITION_NED", "ATTITUDE",
                   "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN", "VFR_HUD"})
 
@@ -176,3 +176,30 @@ def run_stock(proc) -> dict:
         loop.wait()
     return dict(loop.stats(), wall_s=time.monotonic() - loop.t0, pauses=pauses,
                 state_rejected=proc.stock.rejected)
+
+
+class ArdupilotSide:
+    """The autopilot's side of profile "ardupilot" (autopilot/profiles/__init__.py): the
+    boat's state kept from its streams, its bring-up, and the loop above."""
+
+    def __init__(self, scn):
+        self.state = StockState((scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg),
+                                scn.ardupilot.state_max_age_s, scn.ardupilot.water_speed)
+        self.cfg = scn.ardupilot
+        self.keep = KEEP   # the state messages, kept from the port's receiver
+        # the speed the outer lane needs on turns, against the boat's WP_SPEED
+        self.needed_speed = scn.path.speed_mps * (1.0 + max(abs(v.lane_offset_m) for v in scn.vehicles)
+                                                  / scn.path.turn_radius_m)
+
+    def bring_up(self, proc, bring_up) -> str:
+        """Its state streams, EKF origin, arming and GUIDED, retried while it boots
+        (``bring_up``: an autopilot/companion.py BringUp); what to say it took."""
+        streams = STATE_STREAMS + ((VFR_HUD,) if self.cfg.water_speed == "measured" else ())
+        wp_speed = bring_up(self.cfg.bring_up_timeout_s).run_stock(streams, self.cfg.stream_rate_hz)
+        if wp_speed < self.needed_speed:
+            print(f"autopilot {proc.vid}: warning: WP_SPEED = {wp_speed:g} m/s caps the speed; "
+                  f"the outer lane needs {self.needed_speed:.2f} m/s on turns", flush=True)
+        return "ArduPilot boat armed, GUIDED"
+
+    def run_realtime(self, proc) -> dict:
+        return run_stock(proc)

@@ -1,7 +1,9 @@
 """Shared fixtures: the paper scenarios, run once per session in one process."""
 from __future__ import annotations
 
+import os
 import signal
+import sys
 from pathlib import Path
 
 import pytest
@@ -53,3 +55,179 @@ def deliver_due(flight: list, t_us: int, coordinators: dict, t: float):
             coordinators[dst].receive_ack(src, f[0], t, f[1])
             acks += 1
     return [m for m in flight if m[0] > t_us], states, acks
+
+
+# ---- kinds of tests: unit / multiprocess, and realtime ------------------------------------
+# Every collected test gets exactly one of ``unit`` or ``multiprocess``, and ``realtime`` on
+# top when it runs on the wall clock (markers registered in pyproject.toml):
+#   unit          the fast set: in this process, starts no process and no network session,
+#                 under ~1 s on an idle machine (a parametrized test: all its cases together);
+#                 in-process runs of short scenarios and loopback UDP sockets of this
+#                 process included;
+#   multiprocess  the rest: starts a process or a session (cpf subprocesses, lockstep and
+#                 realtime runs, forked nodes, Zenoh sessions, MAVProxy, a Dask cluster), or
+#                 runs full-length scenarios in process for seconds (the "slow" entries);
+#   realtime      its outcome depends on the wall clock: realtime-mode runs, elapsed-time
+#                 bounds, connect/failsafe/grace timeouts that must expire.
+# The rule (kind_of): TESTS[(file, test)] if listed, else ``multiprocess`` if the test uses
+# a fixture of NOT_UNIT_FIXTURES, else FILES[file]. A test file in neither table fails the
+# collection (a new file must be classified here); tests/test_markers.py checks the tables
+# against the files, and a unit test that starts a process fails (_unit_starts_nothing).
+UNIT, MULTI = "unit", "multiprocess"
+FILES = {
+    # pure laws, codecs, configuration, in-process intakes and short in-process runs
+    "test_config.py": UNIT, "test_coordination.py": UNIT,
+    "test_coordinator.py": UNIT, "test_determinism.py": UNIT, "test_dynamics.py": UNIT,
+    "test_epsilon_tradeoff.py": UNIT, "test_estimator_table.py": UNIT,
+    "test_estimators.py": UNIT, "test_firmware_guard.py": UNIT,
+    "test_firmware_params.py": UNIT, "test_firmware_state.py": UNIT,
+    "test_fleet_tool.py": UNIT, "test_impairments.py": UNIT,
+    "test_inner_loop.py": UNIT, "test_kalman_observer.py": UNIT, "test_layering.py": UNIT,
+    "test_link_protocol.py": UNIT, "test_lockstep_clock.py": UNIT, "test_markers.py": UNIT,
+    "test_mavlink_signing.py": UNIT, "test_mavlink_wire.py": UNIT, "test_messages.py": UNIT,
+    "test_observer.py": UNIT, "test_outer_loop.py": UNIT,
+    "test_path_config.py": UNIT, "test_path_shapes.py": UNIT, "test_paths.py": UNIT,
+    "test_plausibility.py": UNIT, "test_realtime_priority.py": UNIT,
+    "test_repo_standalone.py": UNIT, "test_run_end.py": UNIT,
+    "test_vehicle_hostile.py": UNIT,
+    # mostly in process; the tests below that start a process are listed in TESTS
+    "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,
+    "test_plots.py": UNIT, "test_run_recording.py": UNIT, "test_sweep.py": UNIT,
+    # slow, in process (no process started)
+    "test_fuzz_intake.py": MULTI,         # Hypothesis, 300 examples per intake, ~5 s
+    "test_comms_claims.py": MULTI,        # five 520 s runs, ~5 s
+    "test_paper_claims.py": MULTI,        # paper_runs: twelve 520 s runs, ~12 s
+    # processes and sessions; the few that open none are listed in TESTS
+    "test_ardupilot_profile.py": MULTI,   # realtime runs of stock-boat faces, a GCS
+    "test_mavproxy.py": MULTI,            # MAVProxy against a realtime run
+    "test_multiprocess.py": MULTI,        # lockstep/realtime runs, standalone nodes
+    "test_spawn.py": MULTI,               # forked node processes
+    "test_sweep_dask.py": MULTI,          # a Dask scheduler and two workers
+    "test_vehicle_failsafe.py": MULTI,    # lockstep runs under fire, a realtime run
+    "test_vehicle_gcs.py": MULTI,         # realtime runs with a GCS
+    "test_zenoh_auth.py": MULTI,          # Zenoh sessions with credentials
+    "test_zenoh_bus.py": MULTI,           # Zenoh sessions
+}
+TESTS = {
+    ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
+    ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"): MULTI,  # mavutil reader
+    ("test_mavlink_link.py", "test_tlog_readable_by_pymavlink"): MULTI,             # mavutil reader
+    ("test_mavlink_link.py", "test_tlog_survives_sigterm_after_close"): MULTI,      # a writer process
+    ("test_overlay.py", "test_overlay_help_explains"): MULTI,           # python -m cpf.cli
+    ("test_plots.py", "test_import_does_not_load_matplotlib"): MULTI,   # a fresh interpreter
+    ("test_run_recording.py", "test_killed_cpf_run_leaves_rows_and_says_it_was_running"): MULTI,
+    ("test_run_recording.py", "test_interrupted_inprocess_run_keeps_streamed_rows"): MULTI,
+    ("test_sweep.py", "test_a_failed_run_is_recorded_and_does_not_stop_the_sweep"): MULTI,
+    ("test_sweep.py", "test_ctrl_c_stops_every_run_keeps_finished_ones_and_writes_the_summary"): MULTI,
+    ("test_sweep.py", "test_a_killed_sweep_leaves_no_run_behind"): MULTI,
+    # slow: in process, over ~1 s each here (a parametrized test: all its cases together)
+    ("test_estimators.py", "test_anchor_on_a_star_converges_as_the_full_eq14"): MULTI,   # 6 x 600 s
+    ("test_estimators.py", "test_coordination_converges_below_eps2"): MULTI,  # 27 x 600 s, ~5 s
+    ("test_estimators.py", "test_link_ends_equal_under_any_broadcasts"): MULTI,  # 27 random runs
+    ("test_kalman_observer.py", "test_current_estimate_converges_with_noise"): MULTI,  # ~4 s
+    ("test_path_config.py", "test_example_runs_follow_their_paths"): MULTI,   # full-length runs
+    ("test_epsilon_tradeoff.py", "test_tiny_grid_trades_messages_for_coordination_and_matches_budgets"): MULTI,
+    ("test_fleet_tool.py", "test_a_fleet_of_254_vehicles_runs_and_255_is_refused"): MULTI,
+    ("test_kalman_observer.py", "test_inprocess_paper_run_with_kalman"): MULTI,   # 520 s runs
+    ("test_plots.py", "test_plot_run_writes_exactly_three"): MULTI,    # three PNGs, ~1.3 s
+    ("test_run_recording.py", "test_ledger_streamed_in_batches_equals_the_sorted_whole"): MULTI,
+    ("test_run_recording.py", "test_streamed_run_equals_in_memory_run_across_chunks"): MULTI,
+    # in a file of processes, these start none
+    ("test_spawn.py", "test_no_fork_while_another_thread_runs"): UNIT,  # asks, forks nothing
+    ("test_sweep_dask.py", "test_malformed_scheduler_address_exits_2"): UNIT,   # parsed, never dialled
+    ("test_zenoh_auth.py", "test_a_bad_credentials_file_is_a_clear_error_that_never_shows_a_password"): UNIT,
+    ("test_zenoh_auth.py", "test_generated_credentials_are_private_and_never_overwritten"): UNIT,
+    ("test_zenoh_bus.py", "test_config_router_and_client_keys"): UNIT,  # a Config, no session
+    ("test_zenoh_bus.py", "test_config_rejects_bad_arguments"): UNIT,
+    ("test_zenoh_bus.py", "test_config_accepts_ipv6_and_hostnames"): UNIT,
+    ("test_zenoh_bus.py", "test_keys_and_id_validation"): UNIT,         # refused before opening
+}
+# Fixtures that start processes or sessions, or are slow: every test using one is multiprocess.
+NOT_UNIT_FIXTURES = {
+    "paper_runs",       # conftest.py: twelve full paper runs in process, ~12 s (slow)
+    "done_sweep",       # test_sweep.py: a cpf sweep, one cpf run subprocess per run
+    "cluster",          # test_sweep_dask.py: dask scheduler and workers
+    "realtime_run",     # test_vehicle_gcs.py: cpf run --mode realtime
+    "links",            # test_zenoh_bus.py: Zenoh router and clients
+    "star",             # test_zenoh_auth.py: an authenticating Zenoh router
+}
+# On the wall clock: whole files, and tests of files otherwise not.
+REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py"}
+REALTIME_TESTS = {
+    ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
+    ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),
+    ("test_multiprocess.py", "test_sigterm_and_harness_death_under_cpu_load_leave_no_process"),
+    ("test_multiprocess.py", "test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it"),
+    ("test_multiprocess.py", "test_a_realtime_run_until_the_path_end_ends_cleanly"),
+    ("test_multiprocess.py", "test_a_realtime_run_that_cannot_finish_ends_at_its_cap"),
+    ("test_sweep_dask.py", "test_unreachable_scheduler_is_a_clear_error_and_runs_nothing"),
+    ("test_vehicle_failsafe.py", "test_killed_autopilot_leaves_its_vehicle_in_hold"),
+    ("test_zenoh_auth.py", "test_no_or_wrong_credentials_cannot_connect"),   # connect timeouts
+    ("test_zenoh_bus.py", "test_client_started_before_router_connects_when_it_comes_up"),
+    ("test_zenoh_bus.py", "test_client_whose_router_never_comes_up_fails_in_bounded_time"),
+    ("test_zenoh_bus.py", "test_close_is_idempotent_and_link_unusable_after"),
+    ("test_zenoh_bus.py", "test_close_wakes_a_blocked_receive"),
+}
+
+
+def kind_of(file: str, name: str, fixtures) -> str:
+    """unit or multiprocess for test ``name`` of tests/``file`` using ``fixtures``, by the
+    rule above; a file in no table is a ``pytest.UsageError``."""
+    if (file, name) in TESTS:
+        return TESTS[(file, name)]
+    if NOT_UNIT_FIXTURES.intersection(fixtures):
+        return MULTI
+    if file not in FILES:
+        raise pytest.UsageError(
+            f"tests/{file}: no kind (unit or multiprocess) for its tests: add it to FILES "
+            f"(or its tests to TESTS) in tests/conftest.py")
+    return FILES[file]
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        file, name = item.path.name, item.originalname
+        if any(m.name in (UNIT, MULTI) for m in item.iter_markers()):
+            raise pytest.UsageError(f"{item.nodeid}: marks its own kind; kinds are given "
+                                    f"in tests/conftest.py only")
+        kind = kind_of(file, name, item.fixturenames)
+        if kind == UNIT and NOT_UNIT_FIXTURES.intersection(item.fixturenames):
+            raise pytest.UsageError(f"{item.nodeid}: listed as unit but uses "
+                                    f"{sorted(NOT_UNIT_FIXTURES & set(item.fixturenames))}")
+        item.add_marker(kind)
+        if file in REALTIME_FILES or (file, name) in REALTIME_TESTS:
+            item.add_marker("realtime")
+
+
+_LIBRARY_HELPERS = {"fc-list", "fc-match"}     # matplotlib's font probing, not the test's
+
+
+@pytest.fixture(autouse=True)
+def _unit_starts_nothing(request, monkeypatch):
+    """A unit test that starts a process (subprocess, fork) or opens a Zenoh session (zenoh
+    imported already, as by comms.zenoh_bus) fails, naming what it started: it is a
+    multiprocess test (see TESTS above)."""
+    if request.node.get_closest_marker(UNIT) is None:
+        yield
+        return
+    import subprocess
+
+    def refuse(what):
+        raise AssertionError(f"{request.node.nodeid} is marked unit but starts {what}: "
+                             f"mark it multiprocess in tests/conftest.py")
+    real_execute = subprocess.Popen._execute_child
+
+    def execute_child(self, args, executable, *rest, **kw):
+        argv = [args] if isinstance(args, (str, bytes)) else list(args)
+        if Path(str(executable or argv[0])).name not in _LIBRARY_HELPERS:
+            refuse(f"a subprocess {argv[:3]}")
+        return real_execute(self, args, executable, *rest, **kw)
+    monkeypatch.setattr(subprocess.Popen, "_execute_child", execute_child)
+    monkeypatch.setattr(os, "fork", lambda: refuse("os.fork()"))
+    for name in ("posix_spawn", "posix_spawnp"):
+        if hasattr(os, name):
+            monkeypatch.setattr(os, name, lambda *a, _n=name, **k: refuse(f"os.{_n}()"))
+    zenoh = sys.modules.get("zenoh")
+    if zenoh is not None:
+        monkeypatch.setattr(zenoh, "open", lambda *a, **k: refuse("a Zenoh session"))
+    yield

@@ -89,7 +89,8 @@ FILES = {
     "test_path_config.py": UNIT, "test_path_shapes.py": UNIT, "test_paths.py": UNIT,
     "test_plausibility.py": UNIT, "test_realtime_priority.py": UNIT,
     "test_repo_standalone.py": UNIT, "test_run_end.py": UNIT,
-    "test_vehicle_hostile.py": UNIT,
+    "test_vehicle_hostile.py": UNIT, "test_node_life_cycle.py": UNIT,
+    "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     # mostly in process; the tests below that start a process are listed in TESTS
     "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,
     "test_plots.py": UNIT, "test_run_recording.py": UNIT, "test_sweep.py": UNIT,
@@ -101,6 +102,7 @@ FILES = {
     "test_ardupilot_profile.py": MULTI,   # realtime runs of stock-boat faces, a GCS
     "test_mavproxy.py": MULTI,            # MAVProxy against a realtime run
     "test_multiprocess.py": MULTI,        # lockstep/realtime runs, standalone nodes
+    "test_hostile_measurements.py": MULTI,  # in-process and lockstep runs with forged samples
     "test_spawn.py": MULTI,               # forked node processes
     "test_sweep_dask.py": MULTI,          # a Dask scheduler and two workers
     "test_vehicle_failsafe.py": MULTI,    # lockstep runs under fire, a realtime run

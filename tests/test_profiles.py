@@ -6,6 +6,8 @@ from __future__ import annotations
 from typing import get_args
 
 from autopilot.profiles import SIDES, side_for
+from conftest import ROOT
+from runtime.config import load_scenario
 from runtime.config_fleet import VehicleCfg
 from sil.vehicle.faces import FACES, face_for
 
@@ -24,5 +26,8 @@ def test_faces_offer_every_hook_the_vehicle_calls():
     for face in FACES.values():
         assert hooks <= set(dir(face)), face
         assert isinstance(face.codec_stock, bool) and isinstance(face.companion_rates, dict)
-    for side in SIDES.values():
-        assert {"bring_up", "run_realtime", "keep", "state"} <= set(dir(side)), side
+    scn = load_scenario(ROOT / "configs" / "field" / "ardupilot-boats.toml").scenario
+    for cls in SIDES.values():
+        side = cls(scn)
+        assert {"bring_up", "run_realtime", "keep", "state"} <= set(dir(side)), cls
+        assert isinstance(side.keep, frozenset)

@@ -1,4 +1,4 @@
-"""Which measurements the autopilot may feed its observer (issue 10: never latch a bad one).
+"""Which measurements the autopilot may feed its observer (never latch a bad one).
 
 A measurement from the vehicle is dropped, and counted by reason, when it is
 non-finite, beyond the vehicle's envelope, stamped outside the ticks it can belong

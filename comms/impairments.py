@@ -1,4 +1,4 @@
-"""Seeded channel impairments of one directed link (issue 4): delay, loss, outages, rate.
+"""Seeded channel impairments of one directed link: delay, loss, outages, rate.
 
 Every random draw comes from the link's own ``numpy.random.Generator`` (seeded from
 the scenario seed and the link), in the order that link's messages are submitted,

@@ -1,4 +1,4 @@
-"""Authenticated Zenoh with Zenoh's own mechanisms (issue 10): user/password
+"""Authenticated Zenoh with Zenoh's own mechanisms: user/password
 authentication of every session and the router's access control per user.
 
 Why user/password and not TLS client certificates: Zenoh's usrpwd authenticator and

@@ -71,8 +71,10 @@ class RouterLink(_Link):
     router except through ``deliver``. ``connect_endpoints`` links this router to
     other Zenoh routers (multi-host); they retry in the background.
 
-    The router cannot tell who published on ``tx/<id>`` (no authentication): the
-    key names the sender, and the codec's sender field is checked downstream.
+    With authentication (``auth``, comms/zenoh_auth.py) the router's access control lets
+    only vehicle i put on ``tx/<i>``; without it (``zenoh.auth = "off"``) anyone may, and
+    only the key names the sender. Either way the codec's sender field is checked against
+    the key downstream (comms/router.py).
     """
 
     MAX_DROPPED_KEYS = 64

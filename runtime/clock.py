@@ -1,5 +1,7 @@
-"""Clocks for the node processes. Nodes never read the wall directly: a process loop
-gets its time source injected (``now``, ``sleep``), so tests can drive it.
+"""Pacing for real-time loops. The laws never read a clock (their time is the
+measurement's stamp, or a step counter); the node processes read the wall clock for
+pacing, waits and timeouts (runtime/node.py). ``FixedRateLoop`` takes its time source as
+arguments (``now``, ``sleep``), so tests can drive it.
 
 ``FixedRateLoop`` paces a real-time loop: ``wait()`` sleeps until the next tick's
 deadline and records how late each tick started (jitter); a tick whose work ends

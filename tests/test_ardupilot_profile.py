@@ -1,4 +1,4 @@
-"""Issue 9: the CPF autopilot drives stock ArduPilot Rover boats (profile "ardupilot").
+"""The CPF autopilot drives stock ArduPilot Rover boats (profile "ardupilot").
 
 Three plants present ArduPilot Rover's face (sil/vehicle/faces/ardupilot.py: arming and GUIDED
 refused while they boot, no ODOMETRY, state streams on their own boot clock, an EKF

@@ -1,4 +1,4 @@
-"""Issue 4 on the full paper scenario: the ledger, the delay protocols, loss (in process)."""
+"""The channel model on the full paper scenario: the ledger, the delay protocols, loss (in process)."""
 from __future__ import annotations
 
 import pytest
@@ -43,7 +43,7 @@ def test_delays_are_drawn_not_fixed(runs):
 @pytest.mark.parametrize("protocol", ["strategy2-delay-handshake", "strategy2-delay-taumax"])
 def test_protocols_keep_coordination_under_delay(runs, protocol):
     base = runs["strategy2-event"][0]["coordination_error_final"]
-    # tightened from 2 base + 0.2 (base was per_link's 0.81): the goal of issue 11 holds
+    # tightened from 2 base + 0.2 (base was per_link's 0.81): the anchor estimator's goal holds
     # under delay too
     assert runs[protocol][0]["coordination_error_final"] <= min(2 * base + 0.05, 0.3)
 

@@ -1,4 +1,4 @@
-"""Issue 10 item 8: fuzzing every intake with Hypothesis (sized for CI): the vehicle's
+"""Fuzzing every intake with Hypothesis (sized for CI): the vehicle's
 MAVLink intake, the autopilot's, the gamma codec with the inbox filter, the router's
 intake and the lockstep clock codec. No exception escapes; every input ends counted
 (accepted or dropped for a reason)."""

@@ -1,4 +1,4 @@
-"""Issue 8 must-show, with a real ground station: MAVProxy against a real-time run.
+"""With a real ground station: MAVProxy against a real-time run.
 
 MAVProxy (the test extra) is driven through its stdin as a person types (reduced
 module list: no terrain download, no network; parameter FTP off); every wait is

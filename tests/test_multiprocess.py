@@ -1,4 +1,4 @@
-"""Multi-process SIL (issue 3): lockstep equals in-process; tlogs; supervision; standalone nodes.
+"""Multi-process SIL: lockstep equals in-process; tlogs; supervision; standalone nodes.
 
 Every run here is short, every wait bounded; ports come from --port-base auto (or a
 free base) so parallel test runs do not collide.
@@ -210,7 +210,7 @@ def test_killing_a_child_stops_the_rest_and_names_it(tmp_path):
 def test_ctrl_c_stops_every_process(tmp_path):
     proc, out, pids = _start_harness(tmp_path)
     try:
-        time.sleep(2.0)                       # issue 10: Ctrl-C 2 s into a lockstep run
+        time.sleep(2.0)                       # Ctrl-C 2 s into a lockstep run
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
@@ -340,7 +340,7 @@ def test_a_taken_port_is_reported_not_stolen(tmp_path, capsys):
 
 
 def test_sigterm_and_harness_death_under_cpu_load_leave_no_process(tmp_path):
-    """Issue 10 item 4: with a busy process on every core, SIGTERM of the harness ends
+    """With a busy process on every core, SIGTERM of the harness ends
     the run as interrupted and a killed harness takes every child with it, both within
     a bounded time (each node exits STOP_GRACE_S after a stop request whatever hangs)."""
     burners = [subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\n"
@@ -364,7 +364,7 @@ def test_sigterm_and_harness_death_under_cpu_load_leave_no_process(tmp_path):
 
 
 def test_two_lockstep_runs_started_at_once_without_port_options_both_succeed(tmp_path):
-    """Issue 12 item 3: harness-started runs pick free ports unless the scenario fixes them."""
+    """Harness-started runs pick free ports unless the scenario fixes them."""
     procs = [subprocess.Popen([sys.executable, "-m", "cpf.cli", "run", str(SCENARIO),
                                "--out", str(tmp_path / f"run{k}"), "--duration", "10",
                                "--quiet", "--no-plots"], cwd=ROOT, stdout=subprocess.PIPE,
@@ -383,7 +383,7 @@ def test_two_lockstep_runs_started_at_once_without_port_options_both_succeed(tmp
 
 
 def test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it(tmp_path):
-    """Issue 10 item 5, real time: vehicle 2's autopilot hangs (SIGSTOP). The router
+    """Real time: vehicle 2's autopilot hangs (SIGSTOP). The router
     declares it lost after run.vehicle_timeout_s, tells vehicle 1 (its neighbour), which
     coordinates without it; vehicles 1 and 3 finish, the router ends the run, and the
     harness fails naming vehicle 2, with the run directory and status kept."""
@@ -413,7 +413,7 @@ def test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it
 
 
 def test_progress_on_a_terminal_and_silence_otherwise(tmp_path):
-    """Issue 12 item 4: a lockstep run shows its progress (ticks, messages) on a terminal
+    """A lockstep run shows its progress (ticks, messages) on a terminal
     and prints nothing of it when stderr is not one."""
     import fcntl
     import pty

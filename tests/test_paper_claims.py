@@ -1,4 +1,4 @@
-"""The paper's Sec. 6 claims on the full lawn-mower scenario, seeds 1-3 (issue 2)."""
+"""The paper's Sec. 6 claims on the full lawn-mower scenario, seeds 1-3."""
 from __future__ import annotations
 
 import pytest
@@ -25,7 +25,7 @@ def test_path_following_and_current_converge(paper_runs, name, seed):
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_event_triggered_formation_close_to_continuous(paper_runs, seed):
-    """Issue 11's goals at eps^2 = 1 m (were 0.5 m and 2 eps^2 with the old per_link
+    """The coordination goals at eps^2 = 1 m (were 0.5 m and 2 eps^2 with the old per_link
     blocks, whose dead zone left xi at 0.56-0.81): formation within 0.3 m of
     continuous communication's, xi within 0.3, as the full eq. (14) gets."""
     ev = paper_runs["strategy2-event", seed]["formation_error_final_m"]

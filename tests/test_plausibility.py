@@ -1,4 +1,4 @@
-"""Issue 10 item 7: implausible measurements and gamma messages are dropped and counted,
+"""Implausible measurements and gamma messages are dropped and counted,
 never fed to the observer or the coordinator, and never latched."""
 from __future__ import annotations
 

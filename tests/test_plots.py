@@ -132,7 +132,7 @@ def test_import_does_not_load_matplotlib():
     subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
 
 
-# --- issue 11 item 5: what a printed figure needs -------------------------------------
+# --- what a printed figure needs -------------------------------------
 
 def _snapshots(fig):
     ax = fig.axes[0]

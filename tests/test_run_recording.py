@@ -1,4 +1,4 @@
-"""Recording streams to disk (issue 10 item 2): the streamed run equals the in-memory one,
+"""Recording streams to disk: the streamed run equals the in-memory one,
 memory held is one chunk, figures are decimated without losing a broadcast, a node's
 rows survive its death up to its last block, and a killed `cpf run` leaves its rows."""
 from __future__ import annotations

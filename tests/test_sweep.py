@@ -1,5 +1,5 @@
 """``cpf sweep`` on the local pool: plan, validation before anything runs, resume, summary,
-numbers equal to ``cpf run``, Ctrl-C (issue 12 item 1)."""
+numbers equal to ``cpf run``, Ctrl-C."""
 from __future__ import annotations
 
 import csv

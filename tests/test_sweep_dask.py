@@ -1,6 +1,6 @@
 """``cpf sweep --scheduler``: the same sweep on a real Dask cluster (a scheduler and two
 workers started as separate processes with Dask's own commands) gives the local pool's
-numbers; an unreachable scheduler is a clear error (issue 12 item 2)."""
+numbers; an unreachable scheduler is a clear error."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""Issue 8: a dead or hostile link makes a vehicle stop, never run away.
+"""A dead or hostile link makes a vehicle stop, never run away.
 
 - Field-like deployment in real time: the autopilot of vehicle 2 is killed; its
   vehicle goes to HOLD within the setpoint timeout plus one control period, says so

@@ -1,4 +1,4 @@
-"""Issue 8: each vehicle answers a ground station as a flight controller does.
+"""Each vehicle answers a ground station as a flight controller does.
 
 A pymavlink ground station (system 255) on ``endpoints.gcs`` talks to a real-time
 run of the three-vehicle paper scenario: heartbeats with the real state, parameters,

@@ -1,5 +1,5 @@
 """Hostile input to the vehicle's services and to the ArduPilot-profile autopilot: every
-bad value dropped and counted, nothing raised, nothing latched (issues 8, 9)."""
+bad value dropped and counted, nothing raised, nothing latched."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""Issue 10 item 6: every Zenoh session authenticates (user/password) and the router's
+"""Every Zenoh session authenticates (user/password) and the router's
 access control lets vehicle i put only on tx/<i> and read only rx/<i>."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Link events of a run (issue 4): sends, deliveries and drops per directed link.
+"""Link events of a run: sends, deliveries and drops per directed link.
 
 One row per directed link ``src -> dst``; a thin line joins each message's send to
 its delivery (its length is the delay), a dot marks the delivery, a red cross a

@@ -1,6 +1,6 @@
 """Summary numbers of a run (``metrics.json``), from ground truth and the time series.
 
-Definitions (paper Sec. 6 and the issue):
+Definitions (paper Sec. 6; docs/metrics.md):
 - formation error e_f,i: distance of vehicle i from its place in a formation that
   moves with the fleet's centroid c. The formation is the line of lane offsets
   across the centre lane: place_i = c + (d_i - mean d) n(gamma*), with gamma* the

@@ -1,10 +1,10 @@
-"""One end of a vehicle's MAVLink link: codec + UDP endpoint + receiver (+ tlog, + GCS).
+"""One end of a vehicle's MAVLink link: codec + UDP endpoint + receiver (+ tlog).
 
 The plant end and the autopilot end differ only in component id and in who logs:
 the autopilot's endpoint taps every datagram it sends and receives into
 ``mavlink/vehicle-<id>.tlog``, so one file holds the whole link. ``now_us`` (sim
-time) stamps the tlog; the owner sets it each tick. An optional ground-station
-address gets a copy of what this end sends.
+time) stamps the tlog; the owner sets it each tick. A ground station talks to the
+vehicle's end, never to the companion's (sil/vehicle/links.py).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from runtime.signals import Measurement, Setpoint
 class MavlinkPort:
     def __init__(self, system_id: int, component_id: int, bind: tuple[str, int],
                  peer: tuple[str, int], tlog_path: Path | None = None, tlog_epoch_us: int = 0,
-                 gcs: tuple[str, int] | None = None, wanted: frozenset[str] | None = None,
+                 wanted: frozenset[str] | None = None,
                  codec: MavlinkCodec | None = None, keep: frozenset[str] = frozenset(),
                  signer=None, verifier=None):
         self.system_id = system_id
@@ -37,21 +37,16 @@ class MavlinkPort:
         self.tlog = TlogWriter(tlog_path, tlog_epoch_us) if tlog_path is not None else None
         self.udp = UdpEndpoint(bind[0], bind[1], peer[0], peer[1], tap=self.tlog,
                                tap_clock=(lambda: self.now_us) if self.tlog else None)
-        self.gcs = UdpEndpoint(bind[0], 0, gcs[0], gcs[1]) if gcs else None
 
     def send(self, packet: bytes) -> None:
         if self.signer is not None:
             packet = self.signer.sign(packet, crc_extra_of(packet))
         self.udp.send(packet)
-        if self.gcs is not None:
-            self.gcs.send(packet)
 
     def report(self, packet: bytes) -> None:
-        """Telemetry for a ground station and the log only (not for the peer)."""
+        """Telemetry for the log only (not for the peer)."""
         if self.tlog is not None:
             self.tlog.write(self.now_us, packet)
-        if self.gcs is not None:
-            self.gcs.send(packet)
 
     def signals(self, timeout_s: float) -> list[Measurement | Setpoint]:
         """Measurements / setpoints received within ``timeout_s`` (others counted)."""
@@ -76,7 +71,5 @@ class MavlinkPort:
 
     def close(self) -> None:
         self.udp.close()
-        if self.gcs is not None:
-            self.gcs.close()
         if self.tlog is not None:
             self.tlog.close()

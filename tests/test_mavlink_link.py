@@ -16,21 +16,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comms.mavlink_link import (
+from comms.mavlink_codec import (
     AUTOPILOT_COMPONENT,
     MAV_TYPE_SUBMARINE,
     MAV_TYPE_SURFACE_BOAT,
     PLANT_COMPONENT,
     MavlinkCodec,
-    MavlinkReceiver,
-    PortInUseError,
-    TlogWriter,
-    UdpEndpoint,
     local_from_global,
     quantize_measurement,
     quantize_setpoint,
     wrap_pi,
 )
+from comms.mavlink_receiver import MavlinkReceiver
+from comms.mavlink_udp import PortInUseError, TlogWriter, UdpEndpoint
 from runtime.signals import Measurement, Setpoint
 
 VID = 3

@@ -232,10 +232,10 @@ class AutopilotProcess(Node):
         """The profile's own loop where it has one (a stock boat's), else the base's."""
         return self.side.run_realtime(self) or super().run_realtime()
 
-    def report(self, loop: dict | None) -> None:
+    def report(self, loop: dict | None, ended: str) -> None:
         if loop is not None:
             loop = dict(loop, **self.timing.loop_extra(self.time_split))
-        stats = {"broadcasts": self.node.broadcasts, "counts": self.counts,
+        stats = {"ended": ended, "broadcasts": self.node.broadcasts, "counts": self.counts,
                  "arrival_tick": self.intake.arrival,
                  "measurement_drops": self.intake.measurement_drops,
                  "loop_wall_s": (loop or {}).get("wall_s"),

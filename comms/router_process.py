@@ -287,14 +287,14 @@ class RouterProcess(Node):
         if self.clock is not None:
             self.clock.close()
 
-    def report(self, loop: dict | None) -> None:
+    def report(self, loop: dict | None, ended: str) -> None:
         """The ledger's rest to router.jsonl, the counters to raw/router.json."""
         run_dir = Path(self.run_dir)
         with self.lock:   # lockstep: Zenoh's thread may still be handing in payloads
             self.ledger.write(self.core.channel.take_settled(math.inf))
             self.ledger.close()
         late = sorted(self.lateness_s)
-        stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
+        stats = dict(self.core.channel.counts(), ended=ended, rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,

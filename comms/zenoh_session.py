@@ -42,11 +42,28 @@ def open_session(cfg: zenoh.Config, what: str = "zenoh session") -> zenoh.Sessio
     """``zenoh.open(cfg)`` with a failure raised as ``BusConnectError`` naming ``what``.
 
     For tools and tests that need a raw session (e.g. to publish on a key no link
-    uses); the caller closes it (``session.close()``)."""
-    try:
-        return zenoh.open(cfg)
-    except zenoh.ZError as exc:
-        raise BusConnectError(f"{what}: {exc}") from exc
+    uses); the caller closes it (``session.close()``).
+
+    ``zenoh.open`` blocks in native code for up to its connect timeout, where Python
+    runs no signal handler: it runs on a thread of its own while this one waits in short
+    slices, so a stop request (runtime/process.py) is handled at once."""
+    done: dict = {}
+
+    def opener() -> None:
+        try:
+            done["session"] = zenoh.open(cfg)
+        except BaseException as exc:   # noqa: BLE001 - handed to the waiting thread
+            done["error"] = exc
+    thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.05)
+    error = done.get("error")
+    if isinstance(error, zenoh.ZError):
+        raise BusConnectError(f"{what}: {error}") from error
+    if error is not None:
+        raise error
+    return done["session"]
 
 
 def _open_client(connect_endpoints, connect_timeout_s: float, who: str,

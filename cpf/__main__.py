@@ -1,6 +1,6 @@
 """``python -m cpf``: the ``cpf`` command line."""
 import sys
 
-from cpf.cli import main
+from cpf.cli import console
 
-sys.exit(main())
+sys.exit(console())

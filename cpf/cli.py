@@ -3,16 +3,43 @@
 ``cpf router``).
 
 Exit status: 0 success, 2 bad input (config, arguments, output directory),
-1 a failure while running, 130 interrupted.
+1 a failure while running, 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM.
+
+Only light modules are imported before ``main`` runs: started as a command (``cpf``,
+``python -m cpf.cli``), a stop request that comes while the rest loads ends the process
+at once with 128 + the signal's number (``_stop_quietly``); each command then installs
+its own handlers.
 """
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+import _signal   # the C module: no import time before the quiet handlers are in place
+import os        # loaded by the interpreter's start-up already
 
-from runtime.errors import ConfigError
-from sil.runner.nodes import add_node_parsers, node_command
+_EARLY = {"installed": False}   # the quiet start-up handlers are in place (a command's run)
+
+
+def _exit_quietly(signum, frame):
+    # nothing is written yet, and an exception raised here could land inside a native
+    # module's initialisation (seen: zenoh's): leave at once
+    os._exit(128 + signum)
+
+
+def _stop_quietly() -> None:
+    """Until a command installs its own: SIGINT, SIGTERM end the process with 128 + signum."""
+    _signal.signal(_signal.SIGINT, _exit_quietly)
+    _signal.signal(_signal.SIGTERM, _exit_quietly)
+    _EARLY["installed"] = True
+
+
+if __name__ == "__main__":   # python -m cpf.cli: quiet from the first line on
+    _stop_quietly()
+
+import argparse  # noqa: E402 - after the quiet handlers
+import signal  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from runtime.errors import ConfigError  # noqa: E402
 
 EXAMPLES = """\
 examples:
@@ -126,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="legend label per run, comma-separated, in RUN_DIR order "
                          "(default: scenario name, strategy, coordination mode, messages)")
     ov.add_argument("--title", default="", help="figure title (default: the run names)")
+    from sil.runner.nodes import add_node_parsers
     add_node_parsers(sub)
     return parser
 
@@ -172,7 +200,11 @@ def add_sweep_parser(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser()   # loads the node modules
+    if _EARLY["installed"]:   # the commands' own handling from here on
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        _EARLY["installed"] = False
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
@@ -192,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             labels = None if args.labels is None else [x.strip() for x in args.labels.split(",")]
             print(overlay(args.run_dirs, args.out, labels, args.title))
             return 0
+        from sil.runner.nodes import node_command
         return node_command(args)
     except ConfigError as exc:
         print(f"cpf: error: {exc}", file=sys.stderr)
@@ -206,6 +239,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cpf: error: {exc}", file=sys.stderr)
         return 1
     return 2
+
+
+def console() -> int:
+    """The ``cpf`` command (pyproject.toml's entry point)."""
+    _stop_quietly()
+    return main()
 
 
 if __name__ == "__main__":

@@ -70,18 +70,20 @@ def simulate(loaded, mode: str, out, show: bool, recorder, ledger=None):
 
 
 def run_command(args) -> int:
-    """Exit status: 0 completed, 130 interrupted, 1 failed; the run directory is written
-    in every case, with metrics.json ``status`` saying which."""
+    """Exit status: 0 completed, 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM,
+    1 failed; the run directory is written in every case, with metrics.json ``status``
+    saying which."""
     from comms.channel import LedgerFile
     from sil.results.outputs import default_out_dir, prepare_out_dir, write_status
 
+    _STOP["signum"] = signal.SIGINT
     signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
     if getattr(args, "supervised", False):
         from runtime.process import Stopped, die_with_parent
         try:
             die_with_parent()   # the kernel's SIGTERM when the sweep dies: as Ctrl-C
-        except Stopped:
-            return 130
+        except Stopped as exc:
+            return exc.exit_code
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
     scn = loaded.scenario
     check_runnable(scn, args.mode)
@@ -119,7 +121,7 @@ def run_command(args) -> int:
     if result.status == "interrupted":
         print(f"cpf: interrupted at sim time {metrics['sim_time_s']:g} s; every process it "
               f"started has been stopped; what was recorded is in {out}", file=sys.stderr)
-        return 130
+        return 128 + _STOP["signum"]
     if error is None and result.status.startswith("failed"):
         error = result.status.removeprefix("failed: ")
     if error is not None:
@@ -149,10 +151,14 @@ def cap_warning(loaded, metrics: dict) -> str | None:
             "current and the vehicles' speed")
 
 
+_STOP = {"signum": signal.SIGINT}   # what interrupted the run: its exit status is 128 + it
+
+
 def _interrupt(signum, frame):
     """SIGTERM as Ctrl-C, once: a second one (a supervised run gets one more each time a
     thread of its dead parent goes, PR_SET_PDEATHSIG) must not break the clean-up."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _STOP["signum"] = signum
     raise KeyboardInterrupt
 
 

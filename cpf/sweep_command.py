@@ -2,7 +2,7 @@
 previous invocation completed, run the rest (local pool or Dask), write the summary.
 
 Exit status: 0 every run completed, 1 a run failed (or the scheduler cannot be
-reached), 2 bad input (nothing run), 130 interrupted (finished runs kept, the summary
+reached), 2 bad input (nothing run), 130 or 143 interrupted by SIGINT or SIGTERM (finished runs kept, the summary
 written with them).
 """
 from __future__ import annotations
@@ -144,6 +144,7 @@ def _sweep(args, plan, out: Path, todo, skipped: int, pool, where: str) -> int:
         bar.update(1)
         bar.set_postfix_str(f"failed {failed[0]}, {skipped} done before", refresh=False)
 
+    _STOP["signum"] = signal.SIGINT
     previous = signal.signal(signal.SIGTERM, _interrupt)   # SIGTERM stops it as Ctrl-C does
     start, interrupted = time.monotonic(), False
     try:
@@ -170,7 +171,7 @@ def _sweep(args, plan, out: Path, todo, skipped: int, pool, where: str) -> int:
     if interrupted:
         print(f"cpf: sweep interrupted; every run it started has been stopped; {head}",
               file=sys.stderr)
-        return 130
+        return 128 + _STOP["signum"]
     if not args.quiet:
         print(f"cpf sweep: {head}")
         print(digest(plan, table))
@@ -179,5 +180,9 @@ def _sweep(args, plan, out: Path, todo, skipped: int, pool, where: str) -> int:
     return 1 if bad else 0
 
 
+_STOP = {"signum": signal.SIGINT}   # what interrupted the sweep: its exit status is 128 + it
+
+
 def _interrupt(signum, frame):
+    _STOP["signum"] = signum
     raise KeyboardInterrupt

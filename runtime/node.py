@@ -11,9 +11,9 @@ hooks and this base owns the rest:
 4. the loop, in one of two drivers (below), each tick ``step(k)``;
 5. ``finish()``: the end-of-run handshakes after the last tick (``finish_lockstep``,
    ``finish_realtime`` where they differ);
-6. ``report()``: the node's statistics, with the loop's, written where the harness
-   merges them (``write_report``); also after a stop request, so a stopped node still
-   leaves what it recorded;
+6. ``report()``: the node's statistics, with the loop's and how it ended, written where
+   the harness merges them; on every ending (a stop request, a stalled peer, an error),
+   so a node always leaves what it recorded and says why it ends there;
 7. ``close()``: sockets and sessions, always.
 
 A stop request (SIGTERM, SIGINT: ``Stopped``, runtime/process.py) may come at any
@@ -42,11 +42,12 @@ tick is another unit: the plant's is one plant step).
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 from runtime.node_io import Stalled, cpu_times
-from runtime.process import mark_ready, raise_priority, settle_heap
+from runtime.process import Stopped, mark_ready, raise_priority, settle_heap
 
 STALL_S = 30.0    # no sign of a peer for this long (wall clock): the node gives up
 MODES = ("lockstep", "realtime")
@@ -118,9 +119,10 @@ class Node:
         """After the real-time driver's last tick (default ``finish``)."""
         self.finish()
 
-    def report(self, loop: dict | None) -> None:
-        """Write the node's statistics with ``loop`` (None: stopped before its loop
-        ended) where the harness merges them."""
+    def report(self, loop: dict | None, ended: str) -> None:
+        """Write the node's statistics with ``loop`` (None: it did not end) and how it
+        ended (``ended``: "completed", "stopped: SIGTERM", "failed: <why>") where the
+        harness merges them."""
 
     def close(self) -> None:
         """Sockets, sessions, files."""
@@ -197,13 +199,23 @@ class Node:
             mark_ready(self.run_dir, self.ready_name)
             self.start()
             loop = self.run_lockstep() if mode == "lockstep" else self.run_realtime()
-            self.report(loop)
-        except BaseException:   # Stopped, Stalled, a socket error: what was recorded stays
-            self.report(None)
+            self.report(loop, "completed")
+        except Stopped as exc:   # what was recorded stays, and says why it ends there
+            self._report_anyway(f"stopped: {exc}")
+            raise
+        except BaseException as exc:   # Stalled, a socket error, a bug
+            self._report_anyway(f"failed: {exc}" if str(exc) else f"failed: {type(exc).__name__}")
             raise
         finally:
             self.close()
         return 0
+
+    def _report_anyway(self, ended: str) -> None:
+        """The report on an abnormal ending; its own failure must not hide the cause."""
+        try:
+            self.report(None, ended)
+        except Exception as exc:   # noqa: BLE001 - the original error goes on
+            print(f"{self.name}: could not write its report ({exc})", file=sys.stderr, flush=True)
 
 
 def _cpu_since(cpu0: dict) -> float:

@@ -1,14 +1,16 @@
 """Files a node process leaves in the run directory for the harness to merge.
 
 ``raw/<name>.f64`` holds its per-tick rows (float64, exact), appended ``RowLog.BLOCK``
-rows at a time as the run goes, so memory does not grow with run length and a node
-that dies leaves the rows it had up to its last block; ``raw/<name>.json`` holds the
+rows at a time, or every ``RowLog.FLUSH_S`` of wall time (a slow real-time node), as the
+run goes, so memory does not grow with run length and a node that dies even by SIGKILL
+leaves the rows it had up to its last block, at most a few seconds old; ``raw/<name>.json`` holds the
 row width, counters and loop statistics, written when the node ends (also on SIGTERM).
 """
 from __future__ import annotations
 
 import json
 import resource
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,7 @@ class RowLog:
     """A node's per-tick rows (tuples of numbers, the same width), streamed to disk."""
 
     BLOCK = 1024
+    FLUSH_S = 2.0   # wall time: rows older than this go to disk with the next row
 
     def __init__(self, run_dir: Path, name: str):
         raw = Path(run_dir) / "raw"
@@ -26,10 +29,11 @@ class RowLog:
         self._file = self.path.open("wb")
         self._rows: list[tuple] = []
         self.width, self.count = 0, 0
+        self._due = time.monotonic() + self.FLUSH_S
 
     def append(self, row: tuple) -> None:
         self._rows.append(row)
-        if len(self._rows) >= self.BLOCK:
+        if len(self._rows) >= self.BLOCK or time.monotonic() >= self._due:
             self._flush()
 
     def extend(self, rows) -> None:
@@ -44,6 +48,7 @@ class RowLog:
             self._file.flush()
             self.count += len(self._rows)
             self._rows = []
+        self._due = time.monotonic() + self.FLUSH_S
 
     def close(self, stats: dict) -> None:
         """Write what is left and the statistics (``stats``, CPU times, row width)."""

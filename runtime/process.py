@@ -17,7 +17,13 @@ PR_SET_PDEATHSIG = 1
 
 
 class Stopped(Exception):
-    """Raised in the main thread when the process is asked to stop (SIGTERM, SIGINT)."""
+    """Raised in the main thread when the process is asked to stop (SIGTERM, SIGINT).
+    ``exit_code``: 128 + the signal's number, as a shell reports it (130 SIGINT, 143
+    SIGTERM, also when the parent died)."""
+
+    def __init__(self, name: str, signum: int = signal.SIGTERM):
+        super().__init__(name)
+        self.exit_code = 128 + int(signum)
 
 
 STOP_GRACE_S = 5.0   # after a stop request the process is gone within this, whatever hangs
@@ -30,7 +36,7 @@ def _raise_stopped(signum, frame):
     timer = threading.Timer(STOP_GRACE_S, os._exit, (128 + signum,))
     timer.daemon = True
     timer.start()
-    raise Stopped(signal.Signals(signum).name)
+    raise Stopped(signal.Signals(signum).name, signum)
 
 
 def install_stop_handlers() -> None:

@@ -103,6 +103,7 @@ FILES = {
     "test_mavproxy.py": MULTI,            # MAVProxy against a realtime run
     "test_multiprocess.py": MULTI,        # lockstep/realtime runs, standalone nodes
     "test_hostile_measurements.py": MULTI,  # in-process and lockstep runs with forged samples
+    "test_stop_any_instant.py": MULTI,    # nodes and cpf run stopped during their start-up
     "test_spawn.py": MULTI,               # forked node processes
     "test_sweep_dask.py": MULTI,          # a Dask scheduler and two workers
     "test_vehicle_failsafe.py": MULTI,    # lockstep runs under fire, a realtime run

@@ -350,7 +350,7 @@ def test_sigterm_and_harness_death_under_cpu_load_leave_no_process(tmp_path):
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=60)
-        assert proc.returncode == 130
+        assert proc.returncode == 143   # 128 + SIGTERM, as a shell reports it
         assert _wait_gone(pids.values(), timeout=20) == []
         assert json.loads((out / "metrics.json").read_text())["status"] == "interrupted"
         proc, _, pids = _start_harness(tmp_path / "b")

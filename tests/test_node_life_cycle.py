@@ -53,8 +53,8 @@ class Toy(Node):
     def finish(self):
         self.log.append("finish")
 
-    def report(self, loop):
-        self.reported = loop
+    def report(self, loop, ended):
+        self.reported, self.ended = loop, ended
 
     def close(self):
         self.closed = True
@@ -66,6 +66,7 @@ def test_lockstep_driver_runs_every_tick_once_in_order_after_its_inputs(tmp_path
     assert toy.log == ["connect", "start", "begin"] + [f"step {k}" for k in range(5)] + ["finish"]
     assert toy.polls == 15                      # lag 2: three polls a tick
     assert toy.reported["ticks"] == 5 and toy.reported["loop_cpu_s"] >= 0.0
+    assert toy.ended == "completed"
     assert (tmp_path / "ready" / "toy").exists() and toy.closed
 
 
@@ -74,6 +75,7 @@ def test_a_stop_in_the_loop_still_reports_and_closes(tmp_path):
     with pytest.raises(Stopped):
         toy.run("lockstep")
     assert toy.log[-1] == "step 2" and toy.reported is None and toy.closed
+    assert toy.ended == "stopped: SIGTERM"
 
 
 def test_the_watchdog_stalls_on_a_silent_peer_and_names_what_it_waited_for():
@@ -82,6 +84,18 @@ def test_the_watchdog_stalls_on_a_silent_peer_and_names_what_it_waited_for():
     with pytest.raises(Stalled, match=r"toy: no input 0 from the peer in 0 s"):
         toy.run("lockstep")
     assert toy.closed and toy.reported is None
+    assert toy.ended == "failed: toy: no input 0 from the peer in 0 s"
+
+
+def test_a_report_that_fails_does_not_hide_why_the_node_ended(tmp_path, capsys):
+    toy = Toy(fail_at=1, run_dir=tmp_path)
+
+    def broken(loop, ended):
+        raise OSError("disk full")
+    toy.report = broken
+    with pytest.raises(Stopped):
+        toy.run("lockstep")
+    assert "could not write its report (disk full)" in capsys.readouterr().err
 
 
 def test_the_watchdog_forgives_a_slow_peer_that_keeps_answering():

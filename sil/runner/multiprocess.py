@@ -112,8 +112,15 @@ def stopped_short(stats: dict, n_ticks: int, dt_us: int) -> str | None:
     short = {name: st["last_tick"] for name, st in stats.items() if st["last_tick"] < n_ticks - 1}
     if not short:
         return None
-    names = ", ".join(f"{n} at t = {(k + 1) * dt_us * 1e-6:g} s" for n, k in sorted(short.items()))
+    names = ", ".join(f"{n} at t = {(k + 1) * dt_us * 1e-6:g} s" + _why(stats[n])
+                      for n, k in sorted(short.items()))
     return f"failed: records stop short of the run's {n_ticks * dt_us * 1e-6:g} s: {names}"
+
+
+def _why(node_stats: dict) -> str:
+    """How a node said it ended (runtime/node.py), when not as planned."""
+    ended = node_stats.get("ended", "completed")
+    return "" if ended == "completed" else f" ({ended})"
 
 
 def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,

@@ -18,7 +18,8 @@ from runtime.process import Stopped, die_with_parent, install_stop_handlers
 
 def node_command(args) -> int:
     """Exit status: 0 done, 2 bad input (nothing started), 1 a failure while running,
-    143 stopped (SIGTERM or SIGINT at any instant, the scenario's loading included)."""
+    130 or 143 stopped by SIGINT or SIGTERM (at any instant, the scenario's loading
+    included; a supervised node ignores SIGINT and waits for the harness's SIGTERM)."""
     install_stop_handlers()
     try:
         if args.supervised:
@@ -49,7 +50,7 @@ def node_command(args) -> int:
             prof.dump_stats(Path(profile_dir) / f"{name}.prof")
     except Stopped as why:
         print(f"cpf {args.command}: stopped ({why})", file=sys.stderr)
-        return 143
+        return why.exit_code
     except (Stalled, OSError, RuntimeError) as exc:  # a peer gone, a port taken, no router
         print(f"cpf {args.command}: error: {exc}", file=sys.stderr)
         return 1

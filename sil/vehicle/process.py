@@ -351,11 +351,11 @@ class PlantProcess(Node):
 
     # ---- the end ----------------------------------------------------------------------
 
-    def report(self, loop: dict | None) -> None:
+    def report(self, loop: dict | None, ended: str) -> None:
         fc = self.fc
         if loop is not None:
             loop = dict(loop, sim_s=max(self.node.t_us, 1) * 1e-6)
-        stats = {"saturated_steps": self.node.saturated_steps, "steps": self.node.steps,
+        stats = {"ended": ended, "saturated_steps": self.node.saturated_steps, "steps": self.node.steps,
                  "counts": self.counts, "loop": loop,
                  "links": {n: link.counters() for n, link in self.links.items()},
                  "setpoint_drops": self.fc.drops,

@@ -16,7 +16,8 @@ receiver's latest timestamp nor grow the stream table.
 
 The Verifier does not check the CRC (it needs no message table): the signature
 covers the CRC bytes, and the decoder the accepted datagram goes to checks it.
-Stdlib only (pymavlink stays in comms.mavlink_codec and comms.mavlink_receiver).
+Stdlib and runtime/files.py only (pymavlink stays in comms.mavlink_codec and
+comms.mavlink_receiver).
 """
 from __future__ import annotations
 
@@ -32,6 +33,8 @@ from pathlib import Path
 from typing import Callable
 
 from comms.mavlink_wire import CHECKSUM_LEN, HEADER_LEN, MAGIC_V2, crc_mcrf4xx
+from runtime.errors import ConfigError
+from runtime.files import SECRET_MAX_BYTES, read_file
 
 SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01T00:00:00Z
 IFLAG_SIGNED = 0x01                        # MAVLINK_IFLAG_SIGNED
@@ -72,11 +75,14 @@ def load_key(path: str | os.PathLike) -> bytes:
     of surrounding whitespace, is either 64 hex digits (the key itself) or a
     passphrase, whose key is sha256(passphrase as UTF-8), as MAVProxy's ``signing
     setup`` derives it (MAVProxy encodes ASCII; same bytes for ASCII passphrases).
-    A file readable by group or others is logged as a warning, not refused."""
+    A file readable by group or others is logged as a warning, not refused. The file
+    rules come first (runtime/files.py): a regular file of at most 4 KiB."""
     p = Path(path)
     try:
-        raw = p.read_bytes()
+        raw = read_file(p, "key file", SECRET_MAX_BYTES)
         mode = p.stat().st_mode
+    except ConfigError as exc:       # names the file and the rule
+        raise KeyFileError(str(exc)) from None
     except OSError as exc:
         raise KeyFileError(f"{p}: cannot read key file ({exc.strerror or type(exc).__name__})") from None
     try:

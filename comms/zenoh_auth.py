@@ -27,6 +27,9 @@ import time
 from pathlib import Path
 
 from comms.zenoh_keys import PREFIX, check_fleet
+from runtime.errors import ConfigError
+from runtime.files import (DICTIONARY_MAX_BYTES, SECRET_MAX_BYTES, check_directory, read_file,
+                           resolved)
 
 DICTIONARY = "users.txt"
 READY = ".complete"          # written last by whoever generated a directory
@@ -76,16 +79,37 @@ def _wait_complete(directory: Path, timeout_s: float = 30.0) -> None:
         time.sleep(0.02)
 
 
-def credential(directory: Path, user: str) -> tuple[str, str]:
-    """(user, password) from ``<directory>/<user>.cred``."""
-    path = Path(directory) / f"{user}.cred"
+def _text(path: Path, max_bytes: int) -> str:
+    """The text of a credentials file under the file rules (runtime/files.py)."""
     try:
-        name, _, password = path.read_text().strip().partition(":")
-    except OSError as exc:
-        raise CredentialsError(f"zenoh credentials: cannot read {path} ({exc.strerror})") from None
+        return read_file(path, "zenoh credentials file", max_bytes).decode("utf-8")
+    except ConfigError as exc:      # names the file and the rule, never the content
+        raise CredentialsError(str(exc)) from None
+    except UnicodeDecodeError:
+        raise CredentialsError(f"zenoh credentials file {path}: is not UTF-8 text") from None
+
+
+def credential(directory: Path, user: str) -> tuple[str, str]:
+    """(user, password) from ``<directory>/<user>.cred`` (a regular file of at most 4 KiB)."""
+    path = Path(directory) / f"{user}.cred"
+    name, _, password = _text(path, SECRET_MAX_BYTES).strip().partition(":")
     if name != user or not password:
         raise CredentialsError(f"zenoh credentials: {path} is not 'user:password' for {user}")
     return name, password
+
+
+def dictionary_users(directory: Path) -> set[str]:
+    """The users of ``<directory>/users.txt`` (``user:password`` lines; at most 1 MiB)."""
+    path = Path(directory) / DICTIONARY
+    names = set()
+    for n, line in enumerate(_text(path, DICTIONARY_MAX_BYTES).splitlines(), 1):
+        if not line.strip():
+            continue
+        name, _, password = line.strip().partition(":")
+        if not name or not password:
+            raise CredentialsError(f"zenoh credentials: {path} line {n} is not 'user:password'")
+        names.add(name)
+    return names
 
 
 def client_auth(directory: Path, user: str) -> dict:
@@ -97,11 +121,10 @@ def client_auth(directory: Path, user: str) -> dict:
 def router_auth(directory: Path, fleet: str, vehicle_ids) -> dict:
     """Config entries of the router: its credentials, the dictionary, the ACL."""
     dictionary = Path(directory) / DICTIONARY
-    if not dictionary.is_file():
-        raise CredentialsError(f"zenoh credentials: no dictionary {dictionary}")
+    dictionary_users(directory)      # the file rules: Zenoh reads it next
     name, password = credential(directory, "router")
     return {"transport/auth/usrpwd": {"user": name, "password": password,
-                                      "dictionary_file": str(dictionary.resolve())},
+                                      "dictionary_file": str(resolved(dictionary))},
             "access_control": access_control(fleet, vehicle_ids)}
 
 
@@ -139,7 +162,7 @@ def credentials_dir(loaded, run_dir) -> Path | None:
     if cfg.auth == "off":
         return None
     if cfg.auth == "files":
-        return (loaded.source.parent / cfg.credentials_dir).resolve()
+        return resolved(loaded.source.parent / cfg.credentials_dir)
     directory = Path(run_dir) / "keys" / "zenoh"
     generate(directory, [v.id for v in loaded.scenario.vehicles])
     return directory
@@ -149,3 +172,46 @@ def node_auth(loaded, run_dir, user: str) -> dict | None:
     """Client config entries for ``user`` (None: authentication off)."""
     directory = credentials_dir(loaded, run_dir)
     return None if directory is None else client_auth(directory, user)
+
+
+def users_of(loaded, role: str | None = None, vehicle: int | None = None) -> list[str]:
+    """The users the processes of ``role`` ("router", "plant", "autopilot" with its
+    ``vehicle``; None: every process of the run) authenticate as."""
+    from comms.build import uses_distance
+    scn = loaded.scenario
+    ids = sorted(v.id for v in scn.vehicles) if role is None else [vehicle]
+    out = ["router"] if role in (None, "router") else []
+    if role in (None, "autopilot"):
+        out += [f"vehicle-{i}" for i in ids]
+    if role in (None, "plant") and uses_distance(scn):   # plants publish truth only then
+        out += [f"plant-{i}" for i in ids]
+    return out
+
+
+def check_credentials(loaded, role: str | None = None, vehicle: int | None = None) -> None:
+    """With ``zenoh.auth = "files"``: ``credentials_dir`` is a directory holding a usable
+    ``<user>.cred`` for every user of ``role`` (``users_of``) and, for the router, a
+    ``users.txt`` naming them all; else ConfigError naming the key, the directory and
+    what is wrong (never a password). Reads the files; writes nothing."""
+    cfg = loaded.scenario.zenoh
+    if cfg.auth != "files":
+        return
+    directory = loaded.source.parent / cfg.credentials_dir
+    head = f"zenoh.credentials_dir = {cfg.credentials_dir!r}"
+    needed = users_of(loaded, role, vehicle)
+    try:
+        check_directory(directory, "zenoh credentials directory")
+        names = [f"{u}.cred" for u in needed] + ([DICTIONARY] if "router" in needed else [])
+        missing = [n for n in names if not os.path.lexists(directory / n)]
+        if missing:
+            raise CredentialsError(f"{directory} has no {', '.join(missing)} (a directory "
+                                   "with users.txt and one <user>.cred per process)")
+        for u in needed:
+            credential(directory, u)
+        if "router" in needed:
+            unknown = [u for u in users_of(loaded) if u not in dictionary_users(directory)]
+            if unknown:
+                raise CredentialsError(f"zenoh credentials: {directory / DICTIONARY} has no "
+                                       f"line for {', '.join(unknown)}")
+    except (ConfigError, CredentialsError) as exc:
+        raise ConfigError(f"{head}: {exc}", source=str(loaded.source)) from None

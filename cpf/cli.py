@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="run a scenario and write its run directory",
         description="Run a scenario file and write a run directory: metrics.json,\n"
                     "timeseries.csv, scenario.resolved.toml and plots/ (the paper's Figs. 3-5).\n"
-                    "Nothing is written if the scenario is invalid.\n\n"
+                    "Nothing is written if the scenario, or a file it names (base,\n"
+                    "vehicle, signing key or Zenoh credential files), is invalid.\n\n"
                     "How a run ends: after run.duration_s (or --duration) if it is given;\n"
                     "otherwise once every vehicle's virtual target has reached the end of the\n"
                     "path (gamma >= the centre path's length; plus the router's lookahead in\n"

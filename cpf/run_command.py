@@ -11,6 +11,7 @@ import tomli_w
 from runtime.config import load_scenario
 from runtime.errors import ConfigError
 from runtime.run_end import check_runnable
+from sil.runner.nodes import check_secret_files
 
 
 def scenario_overrides(args) -> list[str]:
@@ -85,6 +86,7 @@ def run_command(args) -> int:
     loaded = load_scenario(args.scenario, resolve_port_base(args, scenario_overrides(args)))
     scn = loaded.scenario
     check_runnable(scn, args.mode)
+    check_secret_files(loaded)   # keys and credentials: exit 2 before anything is written
     out = prepare_out_dir(args.out if args.out is not None else default_out_dir(loaded),
                           args.overwrite)
     show = not args.quiet and sys.stderr.isatty()

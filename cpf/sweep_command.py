@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from runtime.errors import ConfigError
+from runtime.files import TOML_MAX_BYTES, check_file, path_inside, resolved
 
 SWEEP_MARKER = ".cpf-sweep"
 
@@ -35,8 +36,7 @@ def plan_from_args(args):
         raise ConfigError("no scenario: cpf sweep SCENARIO --seeds 1-10 ... or cpf sweep --file "
                           "sweep.toml")
     scenario = args.scenario if args.scenario is not None else spec["scenario"]
-    if not Path(scenario).is_file():
-        raise ConfigError(f"scenario file not found: {scenario}")
+    check_file(scenario, "scenario file", TOML_MAX_BYTES)   # runtime/files.py
     seeds_text = args.seeds if args.seeds is not None else spec["seeds"]
     if seeds_text is None:
         raise ConfigError("--seeds: which seeds? e.g. --seeds 1-100 or --seeds 1,2,5")
@@ -61,14 +61,16 @@ def plan_from_args(args):
 
 def default_out(plan, args) -> Path:
     if args.file is not None:
-        return Path("runs") / f"sweep-{Path(args.file).stem}"
-    from runtime.config import load_scenario
-    return Path("runs") / f"sweep-{load_scenario(plan.scenario).scenario.run.name}"
+        name = f"sweep-{Path(args.file).stem}"
+    else:
+        from runtime.config import load_scenario
+        name = f"sweep-{load_scenario(plan.scenario).scenario.run.name}"
+    return path_inside(Path("runs"), name, "sweep directory")
 
 
 def prepare_sweep_dir(out: Path, create: bool = True) -> Path:
     """OUT, made or reused; a non-empty directory a sweep did not make is refused."""
-    path = Path(out).expanduser().resolve()
+    path = resolved(out)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {out}: is a file, not a directory")
     if path.is_dir() and any(path.iterdir()) and not (path / SWEEP_MARKER).is_file():

@@ -3,8 +3,9 @@
 One file describes a run (docs/design.md section 8). Every key is typed with its unit in
 its name and its allowed range; unknown keys, wrong types and out-of-range values
 fail at load with a message naming the key, the value and what is allowed
-(runtime/config_errors.py). ``base`` inheritance is read by runtime/config_files.py,
-``--set`` overrides applied by runtime/overrides.py.
+(runtime/config_errors.py). ``base`` inheritance is read by runtime/config_files.py
+(every file under the rules of runtime/files.py), ``--set`` overrides applied by
+runtime/overrides.py.
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from runtime.config_run import EndpointsCfg, RunCfg
 from runtime.config_vehicle import ArdupilotCfg, FirmwareCfg, MavlinkCfg, ZenohCfg
 from runtime.config_world import EnvironmentCfg, FaultsCfg, NoiseCfg
 from runtime.errors import ConfigError
+from runtime.files import MAX_NESTING, nesting, nesting_rule, resolved
 from runtime.vehicle import VehicleParams, load_vehicle
 
 
@@ -198,11 +200,11 @@ class LoadedScenario:
             v["model"] = str(self.model_paths[v["id"]])
         if data["zenoh"]["credentials_dir"]:
             data["zenoh"]["credentials_dir"] = str(
-                (self.source.parent / data["zenoh"]["credentials_dir"]).resolve())
+                resolved(self.source.parent / data["zenoh"]["credentials_dir"]))
         signing = data["mavlink"]["signing"]
         for key in ("companion_key_file", "gcs_key_file"):   # relative to the source file
             if signing[key]:
-                signing[key] = str((self.source.parent / signing[key]).resolve())
+                signing[key] = str(resolved(self.source.parent / signing[key]))
         return data
 
 
@@ -219,8 +221,10 @@ def load_scenario(path: str | Path, overrides: list[str] = ()) -> LoadedScenario
     """Read, merge, override and validate a scenario; load its vehicle files."""
     from runtime.overrides import apply_overrides  # keeps this module about the schema
 
-    path = Path(path).resolve()
+    path = resolved(path)
     data = apply_overrides(read_with_base(path), overrides)
+    if nesting(data) > MAX_NESTING:      # dotted --set keys nest too
+        raise ConfigError(f"--set: {nesting_rule()}", source=str(path))
     _one_length(data, overrides)
     try:
         scenario = Scenario.model_validate(data)
@@ -228,7 +232,7 @@ def load_scenario(path: str | Path, overrides: list[str] = ()) -> LoadedScenario
         raise ConfigError(format_validation_error(exc, Scenario), source=str(path)) from None
     models, model_paths = {}, {}
     for k, v in enumerate(scenario.vehicles):
-        model_path = (path.parent / v.model).resolve()
+        model_path = resolved(path.parent / v.model)
         try:
             models[v.id] = load_vehicle(model_path)
         except ConfigError as exc:

@@ -1,30 +1,19 @@
-"""Reading scenario files (TOML): parse errors as ConfigError, ``base`` inheritance and
-the one-length rule of a run.
+"""Reading scenario files (TOML): the file rules (runtime/files.py), ``base``
+inheritance and the one-length rule of a run.
 
 ``base = "other.toml"`` (relative to the file) merges a parent scenario: tables
-merge key by key, anything else is replaced. Vehicle model paths are anchored to
-the file that names them.
+merge key by key, anything else is replaced. A chain has at most 8 parents and no file
+twice (a cycle is named). Vehicle model paths are anchored to the file that names them.
 """
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 from runtime.errors import ConfigError
+from runtime.files import read_toml, resolved
 
-
-def read_toml(path: Path) -> dict:
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"scenario file not found: {path}") from None
-    except IsADirectoryError:
-        raise ConfigError(f"scenario path is a directory, not a TOML file: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path} is not a text file (TOML expected)") from None
+WHAT = "scenario file"
+MAX_BASES = 8
 
 
 def merge(base: dict, child: dict) -> dict:
@@ -38,23 +27,35 @@ def _anchor_model_paths(data: dict, folder: Path) -> None:
     """Vehicle model paths are relative to the file that names them."""
     for v in data.get("vehicles", []) if isinstance(data.get("vehicles"), list) else []:
         if isinstance(v, dict) and isinstance(v.get("model"), str):
-            v["model"] = str((folder / v["model"]).resolve())
+            v["model"] = str(resolved(folder / v["model"]))
 
 
-def read_with_base(path: Path, depth: int = 0) -> dict:
-    data = read_toml(path)
+def read_with_base(path: Path, chain: tuple[Path, ...] = (), named: str = "") -> dict:
+    """The scenario at ``path`` merged over its ``base`` chain; ``chain``: the files
+    that named it, child first (a file met again is a cycle: ConfigError naming it),
+    ``named``: how the last of them named it (its ``base``)."""
+    path = resolved(path)
+    if path in chain:
+        names = " -> ".join(str(p) for p in (*chain, path))
+        raise ConfigError(f"'base' cycle: {names}: a file may appear once in a base chain",
+                          source=str(chain[-1]))
+    try:
+        data = read_toml(path, WHAT)
+    except ConfigError as exc:
+        if not chain:
+            raise
+        raise ConfigError(f"'base' = {named!r}: {exc}", source=str(chain[-1])) from None
     _anchor_model_paths(data, path.parent)
     parent = data.pop("base", None)
     if parent is None:
         return data
-    if not isinstance(parent, str) or depth > 8:
-        raise ConfigError(f"'base' = {parent!r}: must name a TOML file (at most 8 levels)",
-                          source=str(path))
-    base = read_with_base((path.parent / parent).resolve(), depth + 1)
+    if not isinstance(parent, str) or len(chain) >= MAX_BASES:
+        raise ConfigError(f"'base' = {parent!r}: must name a TOML file (at most "
+                          f"{MAX_BASES} levels)", source=str(path))
+    base = read_with_base(path.parent / parent, (*chain, path), parent)
     _one_length(base, [f"run.{k}=" for k in _RUN_LENGTH if k in (data.get("run") or {})]
                 if isinstance(data.get("run"), dict) else [])
     return merge(base, data)
-
 
 
 _RUN_LENGTH = ("duration_s", "max_duration_s")

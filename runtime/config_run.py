@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from runtime.config_base import Section
+from runtime.files import name_problem, shown
 
 
 class RunCfg(Section):
@@ -29,6 +30,16 @@ class RunCfg(Section):
     # scheduling), as autopilots on Linux run theirs; refused by the OS (no CAP_SYS_NICE,
     # RLIMIT_RTPRIO 0), a node says so and runs at normal priority
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 10
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, name: str) -> str:
+        """The name becomes a file name (runs/<name>-seed<N>): runtime/files.py's rule."""
+        problem = name_problem(name)
+        if problem:
+            raise ValueError(f"run.name = {shown(name)}: {problem}; it names the run "
+                             "directory runs/<name>-seed<N>")
+        return name
 
     @model_validator(mode="after")
     def _rates(self):

@@ -10,11 +10,12 @@ import copy
 import tomllib
 
 from runtime.errors import ConfigError
+from runtime.files import loads_toml, shown
 
 
 def parse_value(text: str):
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        return loads_toml(f"v = {text}", f"--set value {shown(text)}")["v"]
     except tomllib.TOMLDecodeError:
         return text
 

@@ -18,13 +18,13 @@ either way they become the dotted keys of ``--set``.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from runtime.errors import ConfigError
+from runtime.files import read_toml, resolved
 from runtime.overrides import parse_value
 
 
@@ -78,14 +78,7 @@ def load_sweep_file(path: Path) -> dict:
     """{scenario: Path, mode, seeds: text, duration_s, set: [(k, text)], grid: [(k, [texts])],
     points: [((k, text), ...)]} from a sweep file, or ConfigError naming the key."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"sweep file not found: {path}") from None
-    except (IsADirectoryError, UnicodeDecodeError):
-        raise ConfigError(f"sweep file {path}: not a TOML text file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"sweep file {path} is not valid TOML: {exc}") from None
+    raw = read_toml(path, "sweep file")        # the file rules: runtime/files.py
     for name in ("set", "grid"):
         if isinstance(raw.get(name), dict):
             raw[name] = flatten(raw[name])
@@ -104,7 +97,7 @@ def load_sweep_file(path: Path) -> dict:
         if len(set(texts)) != len(texts):
             raise ConfigError(f"grid.{key}: a value is listed twice", source=str(path))
         grid.append((key, texts))
-    return {"scenario": (path.parent / f.scenario).resolve(), "mode": f.mode, "seeds": seeds,
+    return {"scenario": resolved(path.parent / f.scenario), "mode": f.mode, "seeds": seeds,
             "duration_s": f.duration_s,
             "set": [(k, toml_text(v)) for k, v in f.set.items()],
             "grid": grid,

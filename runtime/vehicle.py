@@ -1,9 +1,10 @@
 """Vehicle parameter record of eq. (2) and its file format (``configs/vehicles/*.toml``).
 
 Shared by both sides: the plant integrates eq. (2) with it, the autopilot's observer
-uses its sway terms (eq. 6c). Pure data plus a loader; stdlib only, and the pure-data
-parameter declaration (sil/vehicle/firmware/parameters.py): the thrust limits start the
-flight controller's MOT_* parameters and are held to their declared ranges.
+uses its sway terms (eq. 6c). Pure data plus a loader; stdlib only, the file rules
+(runtime/files.py) and the pure-data parameter declaration
+(sil/vehicle/firmware/parameters.py): the thrust limits start the flight controller's
+MOT_* parameters and are held to their declared ranges.
 
 The file keys carry their units (``m_kg``, ``N_rr_kg_m2``); this is the only place
 that maps them to the paper's symbols. Reading happens once at start-up, never on
@@ -12,11 +13,11 @@ the simulation path.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from runtime.errors import ConfigError
+from runtime.files import read_toml
 from sil.vehicle.firmware.parameters import PARAMETERS
 
 
@@ -101,17 +102,7 @@ def model_value(params: VehicleParams, key: str) -> float:
 def load_vehicle(path: str | Path) -> VehicleParams:
     """Load and validate a vehicle file; raise ConfigError naming key, value and rule."""
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"vehicle file not found: {path}") from None
-    except IsADirectoryError:
-        raise ConfigError(f"vehicle file {path} is a directory, not a TOML file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"vehicle file {path} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"vehicle file {path} is not a text file (TOML expected)") from None
+    data = read_toml(path, "vehicle file")     # the file rules: runtime/files.py
     return vehicle_from_mapping(data, source=str(path))
 
 

@@ -81,7 +81,7 @@ FILES = {
     "test_epsilon_tradeoff.py": UNIT, "test_estimator_table.py": UNIT,
     "test_estimators.py": UNIT, "test_firmware_guard.py": UNIT,
     "test_firmware_params.py": UNIT, "test_firmware_state.py": UNIT,
-    "test_fleet_tool.py": UNIT, "test_impairments.py": UNIT,
+    "test_fleet_tool.py": UNIT, "test_hostile_files.py": UNIT, "test_impairments.py": UNIT,
     "test_inner_loop.py": UNIT, "test_kalman_observer.py": UNIT, "test_layering.py": UNIT,
     "test_link_protocol.py": UNIT, "test_lockstep_clock.py": UNIT, "test_markers.py": UNIT,
     "test_mavlink_signing.py": UNIT, "test_mavlink_wire.py": UNIT, "test_messages.py": UNIT,

@@ -327,7 +327,7 @@ def test_load_key_hex_and_passphrase(tmp_path):
 
 
 @pytest.mark.parametrize("content,what", [
-    (None, "cannot read"), (b"", "empty"), (b"\n \n\t\n", "empty"),
+    (None, "not found"), (b"", "empty"), (b"\n \n\t\n", "empty"),
     (b"\xff\xfe\x00hunter2-secret", "not UTF-8"), (b"hunter2-secret\x00\x01\x02", "control"),
     (random.Random(3).randbytes(256), "key file"),
 ])
@@ -344,7 +344,7 @@ def test_load_key_errors_name_file_not_secret(tmp_path, content, what):
 
 
 def test_load_key_directory_and_permission_warning(tmp_path, caplog):
-    with pytest.raises(KeyFileError, match="cannot read"):
+    with pytest.raises(KeyFileError, match="is a directory, not a regular file"):
         load_key(tmp_path)
     path = tmp_path / "open.key"
     path.write_text(KEY.hex())

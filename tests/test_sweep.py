@@ -141,7 +141,7 @@ GARBAGE_FILES = [
     (S + 'seeds = "1"\nmode = "realtime"\n', "mode"),
     (S + 'seeds = "1"\n[[points]]\ncoordination.mode = "sometimes"\n', "coordination.mode"),
     (S + 'seeds = "1"\npoints = [{}]\n', "points"),
-    (b"\xff\xfe\x00garbage", "not a TOML text file"),
+    (b"\xff\xfe\x00garbage", "is not a text file (TOML expected)"),
 ]
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from runtime.config import LoadedScenario
 from runtime.errors import ConfigError
+from runtime.files import path_inside, resolved
 from sil.results.metrics import estimator_desync
 from sil.results.run_stats import RunStats, chunks_of_rows
 
@@ -24,13 +25,14 @@ MARKER = ".cpf-run"
 
 
 def default_out_dir(loaded: LoadedScenario, root: Path = Path("runs")) -> Path:
-    """runs/<name>-seed<N>, with -2, -3, ... appended rather than overwrite a run."""
-    base = root / f"{loaded.scenario.run.name}-seed{loaded.scenario.run.seed}"
-    out, n = base, 1
-    while out.exists():
+    """runs/<name>-seed<N>, with -2, -3, ... appended rather than overwrite a run; always
+    a directory of ``root`` (runtime/files.py ``path_inside``: resolved, it is inside)."""
+    name = f"{loaded.scenario.run.name}-seed{loaded.scenario.run.seed}"
+    out, n = name, 1
+    while (root / out).exists() or (root / out).is_symlink():   # a link: never followed
         n += 1
-        out = base.with_name(f"{base.name}-{n}")
-    return out
+        out = f"{name}-{n}"
+    return path_inside(root, out, "run directory")
 
 
 def _protected(path: Path) -> str | None:
@@ -45,7 +47,7 @@ def _protected(path: Path) -> str | None:
 
 def prepare_out_dir(out: Path, overwrite: bool) -> Path:
     """Make ``out`` ready for a run, or raise ConfigError (exit 2) with nothing touched."""
-    path = Path(out).expanduser().resolve()
+    path = resolved(out)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {out}: is a file, not a directory")
     if path.is_dir() and any(path.iterdir()):

@@ -10,14 +10,18 @@ import signal
 import sys
 from pathlib import Path
 
+from comms.link_signing import check_key_files
+from comms.zenoh_auth import check_credentials
 from runtime.config import load_scenario
 from runtime.errors import ConfigError
+from runtime.files import path_inside
 from runtime.node_io import Stalled
 from runtime.process import Stopped, die_with_parent, install_stop_handlers
 
 
 def node_command(args) -> int:
-    """Exit status: 0 done, 2 bad input (nothing started), 1 a failure while running,
+    """Exit status: 0 done, 2 bad input (nothing started, nothing written: the scenario,
+    its files, keys and credentials are checked first), 1 a failure while running,
     143 stopped (SIGTERM or SIGINT at any instant, the scenario's loading included)."""
     install_stop_handlers()
     try:
@@ -27,13 +31,15 @@ def node_command(args) -> int:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             die_with_parent()
         loaded = load_scenario(args.scenario, args.overrides)
-        run_dir = args.run_dir or Path("runs") / f"{loaded.scenario.run.name}-field"
+        run_dir = args.run_dir or path_inside(Path("runs"), f"{loaded.scenario.run.name}-field",
+                                              "run directory", "--run-dir")
         loaded.scenario.check_mode(args.mode)
         ids = {v.id for v in loaded.scenario.vehicles}
         if args.command != "router" and args.vehicle not in ids:
             print(f"cpf {args.command}: error: --vehicle {args.vehicle} is not in the scenario "
                   f"(vehicles: {sorted(ids)})", file=sys.stderr)
             return 2
+        check_secret_files(loaded, args.command, getattr(args, "vehicle", None))
         run_dir.mkdir(parents=True, exist_ok=True)
         profile_dir = os.environ.get("CPF_PROFILE_DIR")  # developer aid: cProfile each node
         if not profile_dir:
@@ -53,6 +59,15 @@ def node_command(args) -> int:
     except (Stalled, OSError, RuntimeError) as exc:  # a peer gone, a port taken, no router
         print(f"cpf {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def check_secret_files(loaded, role: str | None = None, vehicle: int | None = None) -> None:
+    """The signing key files and Zenoh credentials the processes of ``role`` ("plant",
+    "autopilot", "router"; None: every process of a run) will read, checked now under
+    the file rules: ConfigError (exit 2) before any process starts or anything is written."""
+    if role != "router":        # the router signs no MAVLink link
+        check_key_files(loaded)
+    check_credentials(loaded, role, vehicle)
 
 
 def _run_node(args, loaded, run_dir) -> int:

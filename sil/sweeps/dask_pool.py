@@ -29,6 +29,7 @@ from typing import Callable
 import tomli_w
 
 from runtime.errors import ConfigError
+from runtime.files import TOML_MAX_BYTES, read_file
 from sil.sweeps.plan import RunSpec, write_record
 from sil.sweeps.local_pool import GRACE_S, Outcome, cpf_command, signals_held, stop_process
 
@@ -55,7 +56,7 @@ def bundle(spec: RunSpec) -> tuple[dict[str, bytes], dict]:
         path = v["model"]
         if path not in names:
             names[path] = f"models/{len(names)}-{Path(path).name}"
-            files[names[path]] = Path(path).read_bytes()
+            files[names[path]] = read_file(path, "vehicle file", TOML_MAX_BYTES)
         worker["vehicles"].append({**v, "model": names[path]})
     files["scenario.toml"] = tomli_w.dumps(worker).encode()
     return files, resolved

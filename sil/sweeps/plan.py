@@ -18,12 +18,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from runtime.errors import ConfigError
+from runtime.files import name_problem, resolved, shown
 
 MAX_RUNS = 10_000          # a typo such as --seeds 1-100000000 is refused, not started
 MAX_SEED = 2**63 - 1       # run.seed's range (runtime/config_run.py)
 RUN_FILE = "run.json"      # the spec a run was made with, beside its metrics.json
 MODES = ("inprocess", "lockstep")
 _SAFE = re.compile(r"^[A-Za-z0-9._-]+$")
+RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=+~-]*")   # a slug (point_slug) and -seed<N>
+RUN_ID_MAX = 128
 
 Override = tuple[str, str]  # (dotted key, value as TOML text, read by runtime/overrides.py)
 
@@ -102,12 +105,23 @@ def point_slug(point: tuple[Override, ...]) -> str:
         return "base"
     words = [f"{k}={v}" for k, v in point]
     slug = "+".join(words)
-    faithful = all(_SAFE.match(k) and _SAFE.match(v) for k, v in point) and len(slug) <= 80
+    faithful = (all(_SAFE.match(k) and _SAFE.match(v) for k, v in point) and len(slug) <= 80
+                and ".." not in slug)
     if faithful:
         return slug
     digest = hashlib.sha1(json.dumps(point).encode()).hexdigest()[:8]
-    safe = re.sub(r"[^A-Za-z0-9._=+-]", "", slug)[:60]
+    safe = re.sub(r"\.{2,}", ".", re.sub(r"[^A-Za-z0-9._=+-]", "", slug))[:60]
     return f"{safe}~{digest}"
+
+
+def check_run_id(run_id: str) -> str:
+    """A run id becomes a directory name (OUT/runs/<run-id>): runtime/files.py's rule
+    with '=', '+' and '~' allowed, at most RUN_ID_MAX characters; ConfigError else."""
+    problem = name_problem(run_id, RUN_ID_MAX, RUN_ID,
+                           "letters, digits, '.', '_', '-', '=', '+' and '~'")
+    if problem:
+        raise ConfigError(f"run id {shown(run_id)}: {problem}")
+    return run_id
 
 
 @dataclass(frozen=True)
@@ -205,8 +219,8 @@ def make_plan(scenario: Path, mode: str, seeds: list[int], *, grid=(), sets=(), 
     if total > MAX_RUNS:
         raise ConfigError(f"the sweep has {len(points)} settings x {len(seeds)} seeds = {total} "
                           f"runs; at most {MAX_RUNS}")
-    plan = Plan(Path(scenario).resolve(), mode, list(seeds), points, fixed, duration_s)
-    plan.runs = [RunSpec(f"{point_slug(p)}-seed{s}", str(plan.scenario), mode, s, duration_s,
+    plan = Plan(resolved(scenario), mode, list(seeds), points, fixed, duration_s)
+    plan.runs = [RunSpec(check_run_id(f"{point_slug(p)}-seed{s}"), str(plan.scenario), mode, s, duration_s,
                          fixed, p) for p in points for s in seeds]
     ids = [r.run_id for r in plan.runs]
     if len(set(ids)) != len(ids):        # only if two settings differ in unsafe characters

@@ -38,9 +38,10 @@ class MavlinkCfg(Section):
 class FirmwareCfg(Section):
     """The SIL vehicle's flight controller (sil/vehicle/flight_controller.py): the start values of
     its parameters FS_SP_TIMEOUT, FS_HB_TIMEOUT, FS_ACTION, SP_U_MAX, SP_R_MAX,
-    SP_MAX_AHEAD, SP_MAX_AGE. Keys, ranges and defaults are those of the parameter
-    declaration (sil/vehicle/firmware/parameters.py), which also gives the
-    ground-station telemetry rates (TEL_*_HZ)."""
+    SP_MAX_AHEAD, SP_MAX_AGE and the position hold's PH_* (the poshold_* keys). Keys,
+    ranges and defaults are those of the parameter declaration
+    (sil/vehicle/firmware/parameters.py), which also gives the ground-station
+    telemetry rates (TEL_*_HZ)."""
 
 
 class ZenohCfg(Section):

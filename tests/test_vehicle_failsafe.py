@@ -1,8 +1,9 @@
 """A dead or hostile link makes a vehicle stop, never run away.
 
 - Field-like deployment in real time: the autopilot of vehicle 2 is killed; its
-  vehicle goes to HOLD within the setpoint timeout plus one control period, says so
-  (STATUSTEXT in its flight controller's tlog) and stops.
+  vehicle goes to HOLD (the submarine's POSHOLD) within the setpoint timeout plus one
+  control period, says so (STATUSTEXT in its flight controller's tlog), stops and
+  comes back to where it was.
 - Lockstep: forged, stale, future, absurd, flooded and badly signed frames sprayed at
   every vehicle change nothing (the time series equals in-process byte for byte) and
   every one is counted.
@@ -81,8 +82,14 @@ def test_killed_autopilot_leaves_its_vehicle_in_hold(tmp_path):
     assert 1.0 < t_fs - out["last_setpoint_s"] <= 1.0 + 0.1 + 1e-6
     assert out["hold_heartbeats"] >= 3
     truth, _ = read_rows(tmp_path, "plant-2")                  # tick, x, y, psi, u, v, r
-    after = truth[truth[:, 0] * 0.1 > t_fs + 10.0]   # the inner loop's time constant is ~3 s
-    assert len(after) and np.all(np.abs(after[:, 4]) < 0.1)  # stopped in the water
+    # HOLD on the submarine is ArduSub's POSHOLD, which holds position: the hull stops
+    # past where the failsafe struck (thrust-limited, from 1.25 m/s: ~3 m) and comes back
+    # against the current; drifting, it would only get further
+    held = truth[truth[:, 0] * 0.1 >= t_fs]
+    dist = np.hypot(held[:, 1] - held[0, 1], held[:, 2] - held[0, 2])
+    print(f"failsafe at {t_fs:.1f} s: {dist.max():.2f} m at most, {dist[-1]:.2f} m "
+          f"{len(held) * 0.1:.1f} s later")
+    assert len(held) * 0.1 > 12.0 and dist.max() < 4.0 and dist[-1] < dist.max() - 1.0
     stats = json.loads((tmp_path / "raw" / "plant-2.json").read_text())
     assert [e["cause"] for e in stats["events"] if e["kind"] == "failsafe"] == ["setpoint_timeout"]
 

@@ -10,6 +10,7 @@ from runtime.vehicle import model_value
 from sil.dynamics.inner_loop import InnerLoopGains
 from sil.vehicle.firmware.parameters import PARAMETERS
 from sil.vehicle.firmware.params import ParamTable
+from sil.vehicle.firmware.station_keeping import HOLDS_POSITION
 from sil.vehicle.flight_controller import FlightController, param_specs
 from sil.vehicle.plant import PlantNode, SensorNoise
 
@@ -60,5 +61,11 @@ def start_values(loaded: LoadedScenario, vehicle_id: int) -> dict[str, float | s
 
 
 def flight_controller(loaded: LoadedScenario, vehicle_id: int) -> FlightController:
-    profile = next(v for v in loaded.scenario.vehicles if v.id == vehicle_id).profile
-    return FlightController(ParamTable(param_specs(profile, start_values(loaded, vehicle_id))))
+    """The vehicle's flight controller; HOLD holds position where the vehicle type's
+    stock firmware does (a submarine: ArduSub's POSHOLD; an ArduPilot-profile vehicle is
+    a Rover boat, whose HOLD does not)."""
+    scn = loaded.scenario
+    profile = next(v for v in scn.vehicles if v.id == vehicle_id).profile
+    holds = HOLDS_POSITION[scn.mavlink.vehicle_type] and profile == "sil"
+    return FlightController(ParamTable(param_specs(profile, start_values(loaded, vehicle_id))),
+                            holds_position=holds)

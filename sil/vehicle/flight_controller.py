@@ -1,5 +1,6 @@
-"""The SIL vehicle's flight controller as one object: state machine, parameter table
-and setpoint guard (sil/vehicle/firmware), plus what the plant needs from them each tick.
+"""The SIL vehicle's flight controller as one object: state machine, parameter table,
+setpoint guard and station keeping (sil/vehicle/firmware), plus what the plant needs
+from them each tick.
 
 Shared by the plant process (which adds MAVLink) and the in-process mode (which
 calls it directly), so both go through the same arming, mode and guard rules and a
@@ -7,19 +8,30 @@ lockstep run stays equal to an in-process one. No I/O, no clock: time is passed 
 
 Parameters (declared in sil/vehicle/firmware/parameters.py; start values from the
 scenario): inner-loop gains, thruster limits, failsafe timeouts and action, the
-setpoint envelope, and the ground-station telemetry rates.
+setpoint envelope, the position hold's gains and radius, and the ground-station
+telemetry rates.
+
+Position hold: on a vehicle type whose stock firmware holds position in its hold mode
+(``holds_position``: the submarine, ArduSub's POSHOLD), the flight controller keeps a
+navigation estimate from every sensor sample the step hands ``references`` (position,
+heading, surge, yaw rate, and the inner loop's sway estimate; never the truth), and
+while armed in HOLD gives the inner loop the station-keeping references toward the
+hold point: its estimated position on the first tick of the hold
+(sil/vehicle/firmware/station_keeping.py). Elsewhere HOLD's references are zero: a
+surface boat stops in the water and drifts, as Rover's HOLD leaves it.
 """
 from __future__ import annotations
 
 import dataclasses
 from typing import Mapping
 
-from runtime.signals import Setpoint
+from runtime.signals import Measurement, Setpoint
 from sil.dynamics.inner_loop import InnerLoopGains
 from sil.vehicle.firmware.parameters import BY_NAME, PARAMETERS, TELEMETRY_PARAMS
 from sil.vehicle.firmware.params import ParamSpec, ParamTable
 from sil.vehicle.firmware.setpoint_guard import Envelope, setpoint_drop_reason
 from sil.vehicle.firmware.state import FailsafeConfig, Mode, VehicleState
+from sil.vehicle.firmware.station_keeping import Estimate, HoldGains, hold_references, navigate
 
 __all__ = ["FAILSAFE_ACTIONS", "TELEMETRY_PARAMS", "FlightController", "param_specs"]
 
@@ -52,13 +64,19 @@ class FlightController:
     calls it at a tick boundary, so in lockstep a change applies at a defined tick).
     """
 
-    def __init__(self, params: ParamTable):
+    def __init__(self, params: ParamTable, holds_position: bool = False):
+        """``holds_position``: HOLD holds position (the vehicle type's stock firmware
+        does: station_keeping.HOLDS_POSITION); else HOLD stops in the water."""
         self.params = params
         self.state = VehicleState(self._failsafe_config())
         self.envelope = self._envelope()
         self.last_accepted_s: float | None = None
         self.setpoint = (0.0, 0.0)
         self.drops: dict[str, int] = {}   # setpoints the guard dropped, per reason (in-process)
+        self.holds_position = holds_position
+        self.hold_gains = self._hold_gains() if holds_position else None
+        self.estimate: Estimate | None = None        # navigation: p_hat, c_hat
+        self.hold_point: tuple[float, float] | None = None   # while holding [m, NED]
 
     def _failsafe_config(self) -> FailsafeConfig:
         p = self.params
@@ -70,9 +88,16 @@ class FlightController:
         return Envelope(p.get("SP_U_MAX"), p.get("SP_R_MAX"), p.get("SP_MAX_AHEAD"),
                         p.get("SP_MAX_AGE"))
 
+    def _hold_gains(self) -> HoldGains:
+        p = self.params
+        return HoldGains(p.get("PH_SPEED_MAX"), p.get("PH_RADIUS"), p.get("PH_HDG_GAIN"),
+                         p.get("PH_YAW_RATE_MAX"), p.get("PH_CUR_TAU"))
+
     def apply_params(self) -> None:
         self.state.set_config(self._failsafe_config())
         self.envelope = self._envelope()
+        if self.holds_position:
+            self.hold_gains = self._hold_gains()
 
     def start_guided(self, t_s: float) -> None:
         """What the companion asks at start (arm, GUIDED), for modes without MAVLink."""
@@ -91,9 +116,26 @@ class FlightController:
             self.state.on_setpoint(now_s)
         return reason
 
-    def references(self) -> tuple[float, float, bool]:
-        """(u_ref [m/s], r_ref [rad/s], motors_on) for the inner loop now."""
-        return self.state.references(*self.setpoint)
+    def references(self, sample: Measurement | None = None,
+                   v_hat: float = 0.0) -> tuple[float, float, bool]:
+        """(u_ref [m/s], r_ref [rad/s], motors_on) for the inner loop now, from the
+        vehicle's sensor ``sample`` now and the inner loop's sway estimate ``v_hat``
+        [m/s] (used only where HOLD holds position)."""
+        if not self.holds_position:
+            return self.state.references(*self.setpoint)
+        if sample is not None:
+            self.estimate = navigate(self.estimate, sample.t_us, sample.x_m, sample.y_m,
+                                     sample.heading_rad, sample.surge_mps,
+                                     sample.yaw_rate_rps, v_hat, self.hold_gains.current_tau_s)
+        est = self.estimate
+        if not self.state.holding or est is None:   # no estimate yet: stop in the water
+            self.hold_point = None
+            return self.state.references(*self.setpoint)
+        if self.hold_point is None:
+            self.hold_point = (est.x_m, est.y_m)
+        u, r = hold_references(est, *self.hold_point, self.hold_gains,
+                               self.envelope.u_max_mps, self.envelope.r_max_rps)
+        return u, r, True
 
     def gains(self, base: InnerLoopGains) -> InnerLoopGains:
         p = self.params

@@ -3,10 +3,12 @@ the plant process calls it between its links (docs/design.md section 3).
 
 A control tick (``control_tick``; lockstep and in-process): the vehicle's own checks
 (failsafes, or the face's timeouts), the setpoint through the face and the guard, the
-references the flight controller gives the inner loop, then the dynamics over one control
-period [t_k, t_k+1] at the plant rate. Real time runs the same pieces one plant step at a
-time (``check``, ``accept``, ``references``), taking setpoints as they come. What the
-sensors send each tick (``measurements``) includes the scenario's forged samples.
+references the flight controller gives the inner loop (from the sensor sample at t_k:
+its position hold reads the sensors, never the truth), then the dynamics over one
+control period [t_k, t_k+1] at the plant rate. Real time runs the same pieces one plant
+step at a time (``check``, ``accept``, ``references``), taking setpoints as they come.
+What the sensors send each tick (``measurements``) includes the scenario's forged
+samples.
 """
 from __future__ import annotations
 
@@ -50,8 +52,10 @@ class VehicleStep:
             self.face.on_target(now)
 
     def references(self) -> tuple[Setpoint, bool]:
-        """(u_d, r_d) for the inner loop, stamped now, and whether the motors run."""
-        u, r, motors = self.fc.references()
+        """(u_d, r_d) for the inner loop, stamped now, and whether the motors run. The
+        flight controller sees what the vehicle's sensors see: the sample now (the
+        measurement's values) and the inner loop's sway estimate, never the truth."""
+        u, r, motors = self.fc.references(self.plant.measurement(), self.plant.v_hat)
         u, r = self.face.references(u, r)
         return Setpoint(self.plant.t_us, u, r), motors
 

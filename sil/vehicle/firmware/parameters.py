@@ -48,6 +48,21 @@ _RATES = (("TEL_HB_HZ", "HEARTBEAT", 1.0), ("TEL_SYS_HZ", "SYS_STATUS", 1.0),
           ("TEL_VFR_HZ", "VFR_HUD", 2.0), ("TEL_HOME_HZ", "HOME_POSITION", 0.2))
 TELEMETRY_PARAMS = {name: msg for name, msg, _ in _RATES}   # parameter -> MAVLink message
 
+# position hold (sil/vehicle/firmware/station_keeping.py), where the stock firmware's
+# hold mode holds position (the submarine: ArduSub's POSHOLD): name, default, range,
+# unit, text, scenario key firmware.poshold_<field>. With the defaults the Sirene-like
+# hull, entering at 1.25 m/s against a 0.22 m/s current, is within 0.3 m of the hold
+# point 30 s later (docs/ground-stations.md)
+_HOLD = (("PH_SPEED_MAX", 0.5, 0.05, 5.0, "m/s", "approach speed over ground", "speed_max_mps"),
+         ("PH_RADIUS", 3.0, 0.1, 100.0, "m", "approach slows linearly inside this",
+          "radius_m"),
+         ("PH_HDG_GAIN", 0.8, 0.01, 10.0, "1/s", "yaw-rate ref per rad of heading error",
+          "heading_gain_per_s"),
+         ("PH_YAW_RATE_MAX", 0.3, 0.01, 10.0, "rad/s", "yaw-rate reference limit",
+          "yaw_rate_max_rps"),
+         ("PH_CUR_TAU", 5.0, 0.5, 600.0, "s", "time constant of the current estimate",
+          "current_tau_s"))
+
 _SYSID_TEXT = "MAVLink system id (= vehicle id; fixed by the scenario)"
 _REAL, _INT = "REAL32", "INT32"
 
@@ -91,6 +106,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("SP_MAX_AGE", _REAL, 1.0, 0.05, 60.0, "s",
               "setpoints stamped further behind the vehicle clock are dropped",
               key="firmware.setpoint_max_age_s"),
+    *(Parameter(name, _REAL, default, low, high, unit, f"POSHOLD: {text}",
+                key=f"firmware.poshold_{field}", faces=("sil",))
+      for name, default, low, high, unit, text, field in _HOLD),
     *(Parameter(name, _REAL, hz, 0.0, 50.0, "Hz", f"GCS rate of {msg}")
       for name, msg, hz in _RATES),
     Parameter("WP_SPEED", _REAL, 2.0, 0.1, 20.0, "m/s", "GUIDED speed limit (ArduPilot Rover)",

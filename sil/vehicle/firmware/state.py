@@ -18,6 +18,12 @@ Rules:
   and the setpoint timer restarts at t_s.
 - A failsafe is left only by an explicit set_mode; setpoints in HOLD never re-enter
   GUIDED by themselves.
+- HOLD is the vehicle type's hold mode: ArduPilot Rover's HOLD on a surface boat
+  (zero references: it stops in the water and drifts with the current), ArduSub's
+  POSHOLD on a submarine, where the flight controller (sil/vehicle/flight_controller.py)
+  replaces the zero references by station keeping (sil/vehicle/firmware/
+  station_keeping.py) while ``holding``: armed and in HOLD, however HOLD was entered
+  (a mode command, a failsafe, arming in HOLD).
 - check(t_s), only when armed and in GUIDED; the window opens when the vehicle became
   armed-and-GUIDED (the later of GUIDED entry and arming). Heartbeat first:
   t_s - last HEARTBEAT > heartbeat_timeout_s (no HEARTBEAT ever: counted from the
@@ -42,7 +48,7 @@ SETPOINT_TIMEOUT = "setpoint_timeout"
 
 class Mode(enum.IntEnum):
     """Abstract modes; the MAVLink custom_mode numbers are mapped elsewhere."""
-    HOLD = 1    # the safe state: zero surge and yaw-rate references, the vehicle stops
+    HOLD = 1    # the safe state: the vehicle stops (and a submarine holds its position)
     GUIDED = 2  # setpoints from the companion computer
     MANUAL = 3  # a person's sticks; the SIL has none, so no thrust: the vehicle drifts
 
@@ -205,6 +211,11 @@ class VehicleState:
         if self.mode == Mode.GUIDED:
             return u_d, r_d, True
         return 0.0, 0.0, True
+
+    @property
+    def holding(self) -> bool:
+        """Armed and in HOLD: the motors run and the hold mode's references apply."""
+        return self.armed and self.mode == Mode.HOLD
 
     @property
     def system_status(self) -> str:

@@ -107,7 +107,7 @@ class LockstepTime:
         return {k: round(v, 4) for k, v in time_split.items()}
 
     def counters(self) -> dict:
-        return {**self.clock.counters, "rejected": dict(self.rejected)}
+        return {**self.clock.stats(), "rejected": dict(self.rejected)}
 
     def close(self) -> None:
         self.clock.close()

@@ -70,7 +70,7 @@ class MavlinkPort:
         return out
 
     def counters(self) -> dict:
-        return {"udp": dict(self.udp.counters), "mavlink": dict(self.receiver.counters),
+        return {"udp": self.udp.stats(), "mavlink": dict(self.receiver.counters),
                 "ignored_types": dict(self.receiver.ignored_types),
                 "signing_drops": dict(self.signing_drops), "wrong_address": self.wrong_address}
 

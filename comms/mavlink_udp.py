@@ -4,6 +4,12 @@ UdpEndpoint binds a plain socket without SO_REUSEADDR / SO_REUSEPORT, so a secon
 process cannot silently share (and steal packets from) a port: binding a port in
 use raises PortInUseError naming it. mavutil's udpin is deliberately not used.
 
+The kernel's drops are counted (``counters["kernel_drops"]``, Linux): every socket
+has SO_RXQ_OVFL on, so each datagram received with recvmsg carries the socket's
+cumulative drop count (datagrams the kernel discarded, e.g. with the receive buffer
+full) once it is not 0; ``stats()`` also reads the counter itself (SO_MEMINFO), which
+sees drops after the last datagram received too.
+
 TlogWriter writes the format pymavlink's tools read (mavlogdump.py,
 mavutil.mavlink_connection): for every packet, an 8-byte big-endian unsigned
 timestamp in microseconds, then the packet bytes. Timestamps are passed in by the
@@ -17,11 +23,19 @@ import os
 import select
 import socket
 import struct
+import sys
 from collections import Counter
 from collections.abc import Callable
 
 _TS = struct.Struct(">Q")  # tlog record timestamp: uint64 big endian [us since 1970]
 _MAX_DATAGRAM = 65535
+# Linux socket options (asm-generic/socket.h; Python's socket module lacks them)
+_LINUX = sys.platform.startswith("linux")
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)   # a uint32 drop count in ancillary data
+SO_MEMINFO = 55                                   # uint32[SK_MEMINFO_VARS]
+_SK_MEMINFO_DROPS = 8                             # its index of the socket's drop count
+_U32 = struct.Struct("=I")
+_ANCILLARY = socket.CMSG_SPACE(_U32.size) if _LINUX else 0
 
 
 def resolved(address: tuple[str, int]) -> tuple[str, int]:
@@ -86,7 +100,8 @@ class UdpEndpoint:
 
     ``tap`` (a TlogWriter) records every datagram sent and received, time-stamped
     by ``tap_clock()`` [us] (e.g. the current sim time); the tap is not closed here.
-    ``counters``: sent, received, no_peer, refused.
+    ``counters``: sent, received, no_peer, refused, kernel_drops (Linux: datagrams for
+    this socket the kernel discarded, as it last reported; ``stats()`` for the final).
     """
 
     def __init__(self, bind_host: str, bind_port: int, peer_host: str | None = None,
@@ -113,6 +128,8 @@ class UdpEndpoint:
                     f"UDP port {bind_port} on {bind_host} is already in use by another socket "
                     f"(ports are never shared: stop the other process or pick another port)") from exc
             raise
+        if _LINUX:   # each datagram then says how many the kernel dropped before it
+            self._sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
         self.local_address: tuple[str, int] = self._sock.getsockname()
         self._poll = select.poll()
         self._poll.register(self._sock.fileno(), select.POLLIN)
@@ -160,7 +177,13 @@ class UdpEndpoint:
         sock, poll = self._sock, self._poll.poll
         while True:   # the caller's poll said readable
             try:
-                data, addr = sock.recvfrom(_MAX_DATAGRAM, socket.MSG_DONTWAIT)
+                if _LINUX:
+                    data, ancillary, _, addr = sock.recvmsg(_MAX_DATAGRAM, _ANCILLARY,
+                                                            socket.MSG_DONTWAIT)
+                    if ancillary:   # only once the kernel has dropped one: rare
+                        self._note_drops(ancillary)
+                else:
+                    data, addr = sock.recvfrom(_MAX_DATAGRAM, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 break
             except ConnectionRefusedError:   # an ICMP error, reported as readable
@@ -175,6 +198,27 @@ class UdpEndpoint:
                 break
         self.counters["received"] += len(out)
         return out
+
+    def _note_drops(self, ancillary) -> None:
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(data) >= _U32.size:
+                self._kernel_drops(_U32.unpack_from(data)[0])
+
+    def _kernel_drops(self, count: int) -> None:
+        if count > self.counters["kernel_drops"]:   # cumulative: the largest is the newest
+            self.counters["kernel_drops"] = count
+
+    def stats(self) -> dict[str, int]:
+        """``counters``, the kernel's drop count read from the socket itself (Linux, while
+        open: a drop after the last datagram received reaches no ancillary data)."""
+        if _LINUX and not self.closed:
+            try:
+                info = self._sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 64)
+            except OSError:   # a kernel without SO_MEMINFO: the last ancillary count
+                info = b""
+            if len(info) >= 4 * (_SK_MEMINFO_DROPS + 1):
+                self._kernel_drops(_U32.unpack_from(info, 4 * _SK_MEMINFO_DROPS)[0])
+        return dict(self.counters)
 
     @property
     def closed(self) -> bool:

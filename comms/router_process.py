@@ -297,6 +297,7 @@ class RouterProcess(Node):
         stats = dict(self.core.channel.counts(), rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
+                     clock=self.clock.stats() if self.clock is not None else {},
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)
         raw = run_dir / "raw"

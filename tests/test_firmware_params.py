@@ -49,26 +49,26 @@ def test_values_start_at_float32_default():
     assert t.changes == []
 
 
-@pytest.mark.parametrize("name, value, text", [
-    ("NOPE", 1.0, "Unknown parameter NOPE"),
-    ("FS_SP_TIMEOUT", math.nan, "FS_SP_TIMEOUT: value not finite"),
-    ("FS_SP_TIMEOUT", math.inf, "FS_SP_TIMEOUT: value not finite"),
-    ("FS_SP_TIMEOUT", -math.inf, "FS_SP_TIMEOUT: value not finite"),
-    ("FS_SP_TIMEOUT", 1e30, "FS_SP_TIMEOUT: 1e+30 out of range 0.1..10"),
-    ("FS_SP_TIMEOUT", 1e300, "FS_SP_TIMEOUT: 1e+300 out of range 0.1..10"),
-    ("FS_SP_TIMEOUT", 0.05, "FS_SP_TIMEOUT: 0.05 out of range 0.1..10"),
-    ("FS_SP_TIMEOUT", 10.001, "FS_SP_TIMEOUT: 10.001 out of range 0.1..10"),
-    ("SYSID_THISMAV", 9000, "SYSID_THISMAV: 9000 out of range 1..100"),
-    ("SYSID_THISMAV", 0, "SYSID_THISMAV: 0 out of range 1..100"),
-    ("SYSID_THISMAV", 2.5, "SYSID_THISMAV: 2.5 is not a whole number"),
-    ("FS_ACTION", 0.999, "FS_ACTION: 0.999 is not a whole number"),
-    ("FS_SP_TIMEOUT", "abc", "FS_SP_TIMEOUT: value not a number"),
+@pytest.mark.parametrize("name, value, text, reason", [
+    ("NOPE", 1.0, "Unknown parameter NOPE", "unknown"),
+    ("FS_SP_TIMEOUT", math.nan, "FS_SP_TIMEOUT: value not finite", "not_finite"),
+    ("FS_SP_TIMEOUT", math.inf, "FS_SP_TIMEOUT: value not finite", "not_finite"),
+    ("FS_SP_TIMEOUT", -math.inf, "FS_SP_TIMEOUT: value not finite", "not_finite"),
+    ("FS_SP_TIMEOUT", 1e30, "FS_SP_TIMEOUT: 1e+30 out of range 0.1..10", "out_of_range"),
+    ("FS_SP_TIMEOUT", 1e300, "FS_SP_TIMEOUT: 1e+300 out of range 0.1..10", "out_of_range"),
+    ("FS_SP_TIMEOUT", 0.05, "FS_SP_TIMEOUT: 0.05 out of range 0.1..10", "out_of_range"),
+    ("FS_SP_TIMEOUT", 10.001, "FS_SP_TIMEOUT: 10.001 out of range 0.1..10", "out_of_range"),
+    ("SYSID_THISMAV", 9000, "SYSID_THISMAV: 9000 out of range 1..100", "out_of_range"),
+    ("SYSID_THISMAV", 0, "SYSID_THISMAV: 0 out of range 1..100", "out_of_range"),
+    ("SYSID_THISMAV", 2.5, "SYSID_THISMAV: 2.5 is not a whole number", "not_whole"),
+    ("FS_ACTION", 0.999, "FS_ACTION: 0.999 is not a whole number", "not_whole"),
+    ("FS_SP_TIMEOUT", "abc", "FS_SP_TIMEOUT: value not a number", "not_a_number"),
 ])
-def test_refused_set_changes_nothing(name, value, text):
+def test_refused_set_changes_nothing(name, value, text, reason):
     t = table()
     before = t.values()
     res = t.set(name, value, 3.0, "gcs")
-    assert not res.ok and res.text == text
+    assert not res.ok and res.text == text and res.reason == reason
     assert_text(res.text)
     assert t.values() == before and t.changes == []
     if name in t:

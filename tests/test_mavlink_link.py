@@ -279,6 +279,29 @@ def test_udp_learns_peer_when_none_given():
         assert gcs.recv(2.0) == [b"reply"]
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_RXQ_OVFL, SO_MEMINFO")
+@pytest.mark.parametrize("read", ["ancillary", "socket"])
+def test_udp_counts_the_datagrams_the_kernel_drops(read):
+    """A receive buffer overrun: every datagram sent is either received or in
+    ``kernel_drops``, from a later datagram's ancillary data or from the socket itself
+    (the only way to see drops after the last datagram received)."""
+    with UdpEndpoint("127.0.0.1", 0) as rx, UdpEndpoint("127.0.0.1", 0, "127.0.0.1", rx.port) as tx:
+        rx._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)   # a few dozen
+        n = 500
+        for _ in range(n):
+            tx.send(b"x" * 40)
+        got = len(rx.recv(1.0))
+        assert 0 < got < n and "kernel_drops" not in rx.counters   # queued before any drop
+        if read == "ancillary":
+            tx.send(b"after")
+            assert rx.recv(1.0) == [b"after"]
+            got += 1
+            n += 1
+            assert rx.counters["kernel_drops"] == n - got
+        assert rx.stats()["kernel_drops"] == n - got
+        assert rx.stats()["received"] == got
+
+
 @pytest.mark.parametrize("owner_reuseaddr", [False, True])
 def test_udp_port_in_use_fails_loudly_and_steals_nothing(owner_reuseaddr):
     owner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

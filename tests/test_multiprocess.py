@@ -303,7 +303,7 @@ def test_garbage_on_the_clock_sockets_is_counted_and_changes_nothing(tmp_path):
     lock = json.loads((tmp_path / "lock" / "metrics.json").read_text())
     assert sent[0] > 0 and sum(lock["clock_rejected"].values()) > 0
     assert set(lock["clock_rejected"]) <= {"malformed", "not_a_vehicle_ready", "arrived",
-                                           "not_for_this_vehicle", "wrong_address"}
+                                           "not_for_this_vehicle", "wrong_address", "kernel_drops"}
     assert lock["clock_rejected"]["wrong_address"] > 0   # marks count only from their peer
     _run(tmp_path / "inproc", "inprocess", "--duration", "20")
     assert (tmp_path / "lock" / "timeseries.csv").read_bytes() == \

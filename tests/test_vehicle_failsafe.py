@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -135,15 +136,95 @@ def _spray(base: int, frames_of, stop, period_s: float = 0.005) -> None:
     sock.close()
 
 
-def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
-    base = free_port_base([1, 2, 3])
+QUEUE_LIMIT = 64 * 1024   # [bytes] a quarter of a default receive buffer (~256 short datagrams)
+
+
+def _udp_queues() -> dict[int, int]:
+    """Bytes waiting in each local IPv4 UDP socket's receive queue, by port."""
+    out = {}
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        out[int(fields[1].rsplit(":", 1)[1], 16)] = int(fields[4].split(":")[1], 16)
+    return out
+
+
+def _tick(run: Path) -> int:
+    try:
+        return json.loads((run / "progress.json").read_text())["tick"]
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def _flood(base: int, run: Path, gcs: socket.socket, stop, sent, until_tick: int) -> None:
+    """Hostile frames at both sockets of every plant from a stranger's address, each one
+    counted in ``sent``: from when the sockets exist until the router passes
+    ``until_tick``, so every frame is read or dropped before the plants stop reading. On
+    the companion link only while its queue is short (a full one would drop the
+    companion's own frames too, and nobody could tell them from the flood's); on the
+    GCS link, whose ground station is silent meanwhile, in bursts longer than its queue,
+    so the kernel drops some. First, from the GCS, a parameter set each plant refuses."""
+    while not all((run / "ready" / f"plant-{i}").exists() for i in (1, 2, 3)):
+        if stop.wait(0.01):
+            return
+    ports: dict[int, tuple] = {}
+    while len(ports) < 3:                 # the plants' GCS sockets, from their telemetry
+        try:
+            data, address = gcs.recvfrom(300)
+        except TimeoutError:
+            if stop.is_set():
+                return
+            continue
+        if data[:1] == b"\xfd":
+            ports[data[5]] = address
+    gcs_mav = mav.MAVLink(None, 255, 190)
+    for vid, address in ports.items():
+        gcs.sendto(gcs_mav.param_set_encode(vid, 1, b"SP_U_MAX", 1e9, 9).pack(gcs_mav), address)
     frames = {vid: _hostile_frames(vid) for vid in (1, 2, 3)}
-    m = _under_fire(tmp_path, base, lambda stop: _spray(base, frames.get, stop),
-                    ["--duration", "30", "--seed", "2", "--quiet", "--no-plots"])
-    counted = sum(n for v in m["mavlink_drops"].values() for n in v.get("companion", {}).values())
-    assert counted > 1000              # a flood: some are lost before the sockets exist
-    assert all(v["companion"]["wrong_address"] > 0 for v in m["mavlink_drops"].values())
-    assert m["failsafe_events"] == []
+    stranger, rounds = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), 0
+    while not stop.is_set() and _tick(run) < until_tick:
+        queues = _udp_queues()
+        for vid in (1, 2, 3):
+            if queues.get(base + 10 * vid, QUEUE_LIMIT) < QUEUE_LIMIT:
+                for f in frames[vid]:
+                    stranger.sendto(f, ("127.0.0.1", base + 10 * vid))
+                sent["companion", vid] += len(frames[vid])
+            if rounds % 20 == 0:
+                for f in frames[vid] * 24:
+                    stranger.sendto(f, ports[vid])
+                sent["gcs", vid] += 24 * len(frames[vid])
+        rounds += 1
+        time.sleep(0.005)
+    stranger.close()
+    sent["ended_before_the_run"] = not stop.is_set()
+
+
+def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
+    """Every hostile frame sent is counted: dropped as from a wrong address, or by the
+    kernel with the socket's receive queue full (``kernel_drops``); in lockstep, a
+    refused parameter set is counted too."""
+    base = free_port_base([1, 2, 3])
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    sent: Counter = Counter()
+    try:
+        m = _under_fire(tmp_path, base,
+                        lambda stop: _flood(base, tmp_path / "lock", gcs, stop, sent, 100),
+                        ["--duration", "40", "--seed", "2", "--quiet", "--no-plots"],
+                        "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.getsockname()[1]}")
+    finally:
+        gcs.close()
+    assert sent.pop("ended_before_the_run") == 1, sent
+    kernel = 0
+    for vid in (1, 2, 3):
+        drops = m["mavlink_drops"][str(vid)]
+        for link in ("companion", "gcs"):
+            assert sum(drops[link].values()) == sent[link, vid], (vid, link, drops[link])
+        assert drops["companion"]["wrong_address"] > 0
+        kernel += drops["gcs"].get("kernel_drops", 0)
+        assert m["refusals"][str(vid)] == {"params": {"set_out_of_range": 1}}
+    print(f"flood: sent {dict(sent)}; counted {m['mavlink_drops']}")
+    assert kernel > 0 and m["refused_params"] == 3 and m["failsafe_events"] == []
 
 
 def _unsigned_and_forged(vid: int, rng) -> list[bytes]:

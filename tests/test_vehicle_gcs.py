@@ -176,6 +176,11 @@ def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run)
     assert metrics["mavlink_drops"]["3"]["gcs"]["setpoint_from_non_companion"] == 1
     assert metrics["failsafe_events"] == []
     assert metrics["refused_commands"] >= 2
+    # each refusal by vehicle, kind and reason
+    assert metrics["refusals"]["2"]["params"] == {"set_out_of_range": 1}
+    refused = metrics["refusals"]["3"]
+    assert refused["commands"]["command_unsupported"] == 1 and refused["ftp"] == {"not_served": 1}
+    assert refused["commands"]["set_mode_denied"] == 1 and metrics["refused_params"] == 1
     print(f"HOLD: water speed < 0.1 m/s after {stop_s:.1f} s")
 
 

@@ -93,6 +93,7 @@ def test_only_global_waypoints_are_uploaded_and_a_bad_item_keeps_the_old_mission
     server.handle("gcs", parse_request(late), (255, 190), 0.0)     # no upload: ignored, no ack
     acks = [p for p in server.take("gcs") if p[7] == mav.MAVLINK_MSG_ID_MISSION_ACK]
     assert len(acks) == 1
+    assert server.refusals["mission"] == {"unsupported": 1, "no_upload": 1}
 
 
 def test_forwarded_names_are_bounded():
@@ -101,6 +102,33 @@ def test_forwarded_names_are_bounded():
         nvf = _msg(lambda m, k=k: m.named_value_float_encode(0, f"n{k}".encode(), 1.0))
         server.handle("companion", parse_request(nvf), (1, 191), 0.0)
     assert len(server.named_values) == 16
+    assert server.refusals["named_values"] == {"too_many_names": 500 - 16}
+
+
+def test_every_refused_command_and_parameter_request_is_counted_by_reason():
+    server, fc = _server()
+    requests = [
+        lambda m: m.param_set_encode(1, 1, b"SP_U_MAX", 1e9, 9),
+        lambda m: m.param_set_encode(1, 1, b"SP_U_MAX", float("nan"), 9),
+        lambda m: m.param_set_encode(1, 1, b"NO_SUCH", 1.0, 9),
+        lambda m: m.param_set_encode(1, 1, b"FS_ACTION", 0.5, 6),
+        lambda m: m.param_set_encode(1, 1, b"SP_U_MAX", 3.0, 9),             # accepted
+        lambda m: m.param_request_read_encode(1, 1, b"NO_SUCH", -1),
+        lambda m: m.command_long_encode(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0),
+        lambda m: m.command_long_encode(1, 1, 400, 0, 7, 0, 0, 0, 0, 0, 0),  # arm: param1 7
+        lambda m: m.command_long_encode(1, 1, 176, 0, 1, 99, 0, 0, 0, 0, 0),  # mode 99
+        lambda m: m.command_long_encode(1, 1, 176, 0, 1, 99, 0, 0, 0, 0, 0),
+        lambda m: m.command_long_encode(1, 1, 511, 0, 9999, 1e5, 0, 0, 0, 0, 0),
+        lambda m: m.file_transfer_protocol_encode(0, 1, 1, [0] * 251),
+    ]
+    for encode in requests:
+        server.handle("gcs", parse_request(_msg(encode)), (255, 190), 1.0)
+    assert server.refusals["params"] == {"set_out_of_range": 1, "set_not_finite": 1,
+                                         "set_unknown": 1, "set_not_whole": 1, "read_unknown": 1}
+    assert server.refusals["commands"] == {"command_unsupported": 1, "arm_disarm_denied": 1,
+                                           "set_mode_denied": 2, "message_interval_denied": 1}
+    assert server.refused_commands == 5 and server.refusals["ftp"] == {"not_served": 1}
+    assert fc.params.get("SP_U_MAX") == 3.0 and [c.name for c in fc.params.changes] == ["SP_U_MAX"]
 
 
 def test_companion_link_takes_one_mavlink2_frame_from_its_component_only():

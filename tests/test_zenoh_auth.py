@@ -59,6 +59,7 @@ def test_a_vehicle_puts_only_on_its_tx_and_reads_only_its_rx(star):
         raw.put(rx_key(FLEET, 2), b"straight-to-rx-2")      # bypassing the router
         got = _drain(router)
         assert got == [(1, b"genuine-1")]
+        assert router.dropped == {}   # denied at the router's ingress: seen, so counted, nowhere
         router.deliver(2, b"for-2")
         assert [p for p in _drain(v2)] == [b"for-2"]         # not "straight-to-rx-2"
         assert _drain(impostor, 0.5) == []                   # cannot read rx/2

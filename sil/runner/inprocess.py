@@ -158,7 +158,7 @@ def inbox_drops(autopilots: dict) -> dict[str, int]:
 def vehicle_records(fcs: dict, autopilots: dict) -> dict:
     """What the flight controllers and the autopilots' intakes recorded, as the
     multi-process modes report it (sil/runner/multiprocess.py): no MAVLink links here, so
-    no link drops and no refused commands."""
+    no link drops and no refusals."""
     return {
         "failsafe_events": [{"t_s": e.t_s, "vehicle": i, "cause": e.cause, "text": e.text}
                             for i, fc in fcs.items() for e in fc.state.events
@@ -169,6 +169,6 @@ def vehicle_records(fcs: dict, autopilots: dict) -> dict:
             ("setpoint_guard", fc.drops),
             ("autopilot_measurements", autopilots[i].measurement_drops)) if v}
             for i, fc in fcs.items()},
-        "refused_commands": 0,
+        "refused_commands": 0, "refused_params": 0, "refusals": {},
         "lost_vehicles": [],   # real time only (comms/router_process.py)
     }

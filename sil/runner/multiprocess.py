@@ -135,7 +135,9 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
         "loop_jitter_p99_ms": float(max((l.get("loop_jitter_p99_ms", 0.0) for l in loops),
                                         default=0.0)),
         "inbox_drops": _sum_counters(stats[f"autopilot-{i}"]["inbox_dropped"] for i in ids),
-        "router_rejected": router["rejected"],
+        # what the router dropped: by its link (a key not tx/<id> of the fleet, a DELETE)
+        # and by its core (a codec sender not the key's, a stale READY, ...)
+        "router_rejected": _sum_counters([router.get("link_dropped", {}), router["rejected"]]),
         "lost_vehicles": router.get("lost_vehicles", []),
     }
     if status == "completed" and end is not None:
@@ -152,8 +154,11 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
                                      "messages_dropped", "messages_in_flight")}
     if mode == "lockstep" and status == "completed":
         # clock datagrams dropped as malformed / not a vehicle's READY / not for this vehicle
+        # and those the kernel dropped on a clock socket (kernel_drops)
+        sockets = [router.get("clock", {})] + [stats[f"autopilot-{i}"]["clock"] for i in ids]
         extra["clock_rejected"] = _sum_counters(
-            [router["clock_rejected"]] + [stats[f"autopilot-{i}"]["clock"]["rejected"] for i in ids])
+            [router["clock_rejected"]] + [stats[f"autopilot-{i}"]["clock"]["rejected"] for i in ids]
+            + [{"kernel_drops": c["kernel_drops"]} for c in sockets if c.get("kernel_drops")])
         extra["autopilot_time_split_s"] = {
             i: {k: stats[f"autopilot-{i}"]["loop"][k]
                 for k in ("release_s", "measurement_s", "compute_s", "wall_s")} for i in ids}
@@ -174,10 +179,14 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
 
 def vehicle_records(stats: dict, ids) -> dict:
     """What the vehicles' flight controllers recorded: failsafes (time, vehicle, cause),
-    parameter changes, refused commands and every MAVLink drop per link and reason."""
-    failsafes, changes, drops = [], [], {}
+    parameter changes, refusals per vehicle, kind and reason (and the fleet's refused
+    commands and parameter requests), and every MAVLink drop per link and reason, the
+    kernel's (``kernel_drops``) included."""
+    failsafes, changes, drops, refusals = [], [], {}, {}
     for i in ids:
         st = stats[f"plant-{i}"]
+        if st.get("refusals"):
+            refusals[str(i)] = st["refusals"]
         failsafes += [{"t_s": e["t_s"], "vehicle": i, "cause": e["cause"], "text": e["text"]}
                       for e in st["events"] if e["kind"] == "failsafe"]
         changes += [dict(c, vehicle=i) for c in st["param_changes"]]
@@ -188,9 +197,13 @@ def vehicle_records(stats: dict, ids) -> dict:
         links["autopilot_measurements"] = autopilot.get("measurement_drops", {})
         if autopilot["link"].get("wrong_address"):
             links["autopilot_wrong_address"] = {"wrong_address": autopilot["link"]["wrong_address"]}
+        if autopilot["link"]["udp"].get("kernel_drops"):   # the autopilot's MAVLink socket
+            links["autopilot_kernel"] = {"kernel_drops": autopilot["link"]["udp"]["kernel_drops"]}
         drops[str(i)] = {k: v for k, v in links.items() if v}
     return {"failsafe_events": failsafes, "param_changes": changes, "mavlink_drops": drops,
-            "refused_commands": sum(stats[f"plant-{i}"]["refused_commands"] for i in ids)}
+            "refused_commands": sum(stats[f"plant-{i}"]["refused_commands"] for i in ids),
+            "refused_params": sum(sum(r.get("params", {}).values()) for r in refusals.values()),
+            "refusals": refusals}
 
 
 def _sum_counters(dicts) -> dict:

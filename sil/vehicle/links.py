@@ -9,10 +9,11 @@
   Only system id 255 from the configured GCS address (unless signed) is accepted
   here; setpoints never are.
 
-Every datagram dropped is counted per link and reason (``drops``); nothing from a
-dropped datagram reaches the vehicle. With signing on, the signature is verified
-(HMAC first, then the replay rule: comms/mavlink_signing.py) before anything in the
-frame is trusted.
+Every datagram dropped is counted per link and reason (``drops``), those the kernel
+dropped before this process could read them included (``kernel_drops``,
+comms/mavlink_udp.py); nothing from a dropped datagram reaches the vehicle. With
+signing on, the signature is verified (HMAC first, then the replay rule:
+comms/mavlink_signing.py) before anything in the frame is trusted.
 """
 from __future__ import annotations
 
@@ -96,9 +97,13 @@ class FcLink:
         return None
 
     def counters(self) -> dict:
-        rx = self.receiver
-        return {"frames": self.frames, "drops": dict(self.drops),
-                "mavlink": dict(rx.counters), "udp": dict(self.endpoint.counters)}
+        """``drops`` by reason, the kernel's (``kernel_drops``: datagrams for this link's
+        socket it discarded, never read) among them."""
+        rx, udp = self.receiver, self.endpoint.stats()
+        drops = dict(self.drops)
+        if udp.get("kernel_drops"):
+            drops["kernel_drops"] = udp["kernel_drops"]
+        return {"frames": self.frames, "drops": drops, "mavlink": dict(rx.counters), "udp": udp}
 
     def close(self) -> None:
         self.endpoint.close()

@@ -361,7 +361,8 @@ class PlantProcess(Node):
                  "setpoint_drops": self.fc.drops,
                  "events": [e._asdict() for e in fc.state.events],
                  "param_changes": [c._asdict() for c in fc.params.changes],
-                 "refused_commands": self.server.refused_commands}
+                 "refused_commands": self.server.refused_commands,
+                 "refusals": {k: dict(c) for k, c in self.server.refusals.items() if c}}
         self.truth.close(stats)
 
     def close(self) -> None:

@@ -5,11 +5,20 @@ to the FlightController (sil/vehicle/flight_controller.py) and the mission store
 answer is a packet for the link the request came on. Events of the state machine
 (arming, mode changes, failsafes, refusals) become STATUSTEXT on every link.
 
+Every refusal is counted by kind and reason (``refusals``, metrics.json ``refusals``):
+``commands`` (a COMMAND_LONG or SET_MODE answered other than ACCEPTED:
+``<command>_<result>``, e.g. ``set_mode_denied``, or ``command_unsupported``),
+``params`` (a PARAM_SET refused: ``set_<reason>`` of sil/vehicle/firmware/params.py;
+a PARAM_REQUEST_READ of an unknown one: ``read_unknown``), ``mission`` (a MISSION_ACK
+other than ACCEPTED, by its result), ``ftp`` (MAVLink FTP, not served: ``not_served``)
+and ``named_values`` (a companion NAMED_VALUE_FLOAT not kept for the GCS).
+
 Links are named: "companion" (the CPF autopilot) and "gcs" (a ground station).
 """
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
                                    CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
@@ -25,6 +34,12 @@ from sil.vehicle.flight_controller import TELEMETRY_PARAMS, FlightController
 
 MAX_NAMES = 16          # distinct NAMED_VALUE_FLOAT names kept for forwarding
 _SEVERITY = {"failsafe": "critical", "refused": "warning", "failsafe_cleared": "notice"}
+_COMMAND_NAMES = {   # a refused command's reason: <name>_<result>
+    CMD_ARM_DISARM: "arm_disarm", CMD_DO_SET_MODE: "set_mode", MSG_SET_MODE: "set_mode",
+    CMD_SHUTDOWN: "shutdown", CMD_SET_MESSAGE_INTERVAL: "message_interval",
+    CMD_REQUEST_MESSAGE: "request_message", CMD_REQUEST_CAPABILITIES: "request_message",
+    CMD_GET_HOME_POSITION: "request_message"}
+REFUSAL_KINDS = ("commands", "params", "mission", "ftp", "named_values")
 
 
 class VehicleServer:
@@ -43,7 +58,8 @@ class VehicleServer:
         self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
         self._announced = 0
         self.named_values: dict = {}   # the companion's newest NAMED_VALUE_FLOAT per name
-        self.refused_commands = 0
+        self.refused_commands = 0           # the sum of refusals["commands"]
+        self.refusals: dict[str, Counter[str]] = {kind: Counter() for kind in REFUSAL_KINDS}
         # sim time [s] of an accepted MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 2): the
         # plant's loop then ends (sil/vehicle/process.py); None while running
         self.shutdown_at: float | None = None
@@ -77,19 +93,28 @@ class VehicleServer:
         elif isinstance(request, MissionRequest):
             self._mission(link, request, source, t_s)
         elif isinstance(request, FtpRequest):
+            self.refusals["ftp"]["not_served"] += 1
             self.out[link].append(self.codecs[link].ftp_nak(request, source))
         elif isinstance(request, NamedValue):
-            if link == "companion" and "gcs" in self.codecs and math.isfinite(request.value) \
-                    and (request.name in self.named_values or len(self.named_values) < MAX_NAMES):
-                self.named_values[request.name] = request    # the newest, for a GCS
+            if link == "companion" and "gcs" in self.codecs:   # kept only for a GCS
+                self._named_value(request)
         elif isinstance(request, StreamRequest):
             for name in request.names:
                 self.rates[link].set_rate(name, min(request.rate_hz, MAX_RATE_HZ))
+
+    def _named_value(self, value: NamedValue) -> None:
+        if not math.isfinite(value.value):
+            self.refusals["named_values"]["not_finite"] += 1
+        elif value.name not in self.named_values and len(self.named_values) >= MAX_NAMES:
+            self.refusals["named_values"]["too_many_names"] += 1
+        else:
+            self.named_values[value.name] = value    # the newest, for a GCS
 
     def _ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
         codec = self.codecs[link]
         if result != "accepted":   # the reason first, then the ACK (as ArduPilot orders them)
             self.refused_commands += 1
+            self.refusals["commands"][f"{_COMMAND_NAMES.get(command, 'command')}_{result}"] += 1
             if text:
                 self.say(link, "warning", text)
         self.out[link].append(codec.command_ack(command, result, source))
@@ -166,11 +191,13 @@ class VehicleServer:
             name = req.name if req.index < 0 else (
                 table.names()[req.index] if req.index < len(table) else None)
             if name is None or name not in table.names():
+                self.refusals["params"]["read_unknown"] += 1
                 return self.say(link, "warning", f"Param {req.name or req.index} unknown")
             self.out[link].append(self._param_value(codec, name))
             return
         result = table.set(req.name, req.value, t_s, f"{link}:{source[0]}/{source[1]}")
         if not result.ok:
+            self.refusals["params"][f"set_{result.reason}"] += 1
             self.say(link, "warning", result.text)
             if req.name in table.names():   # the GCS learns the value did not change
                 self.out[link].append(self._param_value(codec, req.name))
@@ -190,45 +217,50 @@ class VehicleServer:
 
     def _mission(self, link: str, req: MissionRequest, source, t_s: float) -> None:
         codec, store = self.codecs[link], self.mission
-        if req.mission_type != MISSION_TYPE_MISSION:
+        if req.mission_type != MISSION_TYPE_MISSION:   # fences, rally points: none here
             if req.kind in ("list", "count"):
-                self.out[link].append(codec.mission_ack("unsupported", source, req.mission_type))
-            return
+                return self._mission_ack(link, "unsupported", source, req.mission_type)
+            self.refusals["mission"]["unsupported"] += 1
+            return None
         if req.kind == "list":
             self.out[link].append(codec.mission_count(len(store.items), source))
         elif req.kind == "item":
             item = store.item(req.seq)
             if item is None:
-                self.out[link].append(codec.mission_ack("invalid_sequence", source))
-            else:
-                self.out[link].append(codec.mission_item(req.seq, len(store.items), *item,
-                                                         target=source, legacy=req.legacy))
+                return self._mission_ack(link, "invalid_sequence", source)
+            self.out[link].append(codec.mission_item(req.seq, len(store.items), *item,
+                                                     target=source, legacy=req.legacy))
         elif req.kind == "count":
             self._mission_reply(link, store.begin_upload(req.count, link, self.wall()), source)
         elif req.kind == "upload_item":
             frame, command, x, y, z = req.item
             if not store.uploading(link):
-                return
+                self.refusals["mission"]["no_upload"] += 1
+                return None
             if frame not in MISSION_FRAMES or command != MISSION_ITEM_WAYPOINT:
                 store.abort(link)
-                self.out[link].append(codec.mission_ack("unsupported", source))
+                self._mission_ack(link, "unsupported", source)
                 return self.say(link, "warning", "Mission: only waypoints in a global frame")
             if not (math.isfinite(z) and abs(x) <= 900_000_000 and abs(y) <= 1_800_000_000):
                 store.abort(link)
-                self.out[link].append(codec.mission_ack("error", source))
-                return None
+                return self._mission_ack(link, "error", source)
             reply = store.upload_item(req.seq, (int(x), int(y), float(z)), link, self.wall())
             if reply is not None:
                 self._mission_reply(link, reply, source)
         elif req.kind == "clear":
             store.clear()
-            self.out[link].append(codec.mission_ack("accepted", source))
+            self._mission_ack(link, "accepted", source)
+        return None
+
+    def _mission_ack(self, link: str, result: str, source, mission_type: int = 0) -> None:
+        if result != "accepted":
+            self.refusals["mission"][result] += 1
+        self.out[link].append(self.codecs[link].mission_ack(result, source, mission_type))
 
     def _mission_reply(self, link: str, reply, source) -> None:
-        codec = self.codecs[link]
         if reply.kind == "request":
-            self.out[link].append(codec.mission_request_int(reply.seq, source))
-        else:
-            self.out[link].append(codec.mission_ack(reply.result, source))
-            if reply.result == "accepted":
-                self.say(link, "info", f"Mission: {len(self.mission.items)} items stored")
+            self.out[link].append(self.codecs[link].mission_request_int(reply.seq, source))
+            return
+        self._mission_ack(link, reply.result, source)
+        if reply.result == "accepted":
+            self.say(link, "info", f"Mission: {len(self.mission.items)} items stored")

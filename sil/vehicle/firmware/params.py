@@ -13,8 +13,10 @@ Rules:
   float32(default).
 - set() refuses an unknown name, a value that is not a number (a string, a bool), a
   non-finite value, a non-whole INT32 value, and a value outside [low, high]; a
-  refused set changes nothing and records nothing. The range test compares float32
-  values, so the float32 image of a bound (what a GCS echoes back) is inside the range.
+  refused set changes nothing and records nothing; its ``reason`` says which rule:
+  "unknown", "not_a_number", "not_finite", "not_whole", "out_of_range". The range
+  test compares float32 values, so the float32 image of a bound (what a GCS echoes
+  back) is inside the range.
 - An accepted set stores float32(value) and records a ParamChange if the stored value
   changed; setting the current value is accepted and records nothing.
 - Texts are ASCII, at most 50 chars (they become STATUSTEXTs).
@@ -46,6 +48,7 @@ class SetResult(NamedTuple):
     ok: bool
     value: float  # the value held after the call (NaN for an unknown name)
     text: str     # ASCII, <= 50 chars
+    reason: str = ""   # a refusal's rule (module doc); "" when accepted
 
 
 class ParamChange(NamedTuple):
@@ -127,30 +130,32 @@ class ParamTable:
         """A copy of all current values, in spec order."""
         return dict(self._values)
 
-    def _refusal(self, spec: ParamSpec, value: float) -> str | None:
+    def _refusal(self, spec: ParamSpec, value: float) -> tuple[str, str] | None:
+        """(reason, text) of a refused value, or None."""
         name = spec.name
         if not math.isfinite(value):
-            return f"{name}: value not finite"
+            return "not_finite", f"{name}: value not finite"
         if spec.kind == "INT32" and not float(value).is_integer():
-            return f"{name}: {value:g} is not a whole number"
+            return "not_whole", f"{name}: {value:g} is not a whole number"
         if not float32(spec.low) <= float32(value) <= float32(spec.high):
-            return f"{name}: {value:g} out of range {spec.low:g}..{spec.high:g}"
+            return "out_of_range", f"{name}: {value:g} out of range {spec.low:g}..{spec.high:g}"
         return None
 
     def set(self, name: str, value: float, t_s: float, source: str) -> SetResult:
         """Set ``name`` to float32(value) at t_s [s] on behalf of ``source``; see the rules."""
         spec = self._specs.get(name)
         if spec is None:
-            return SetResult(False, math.nan, _text(f"Unknown parameter {name}"))
+            return SetResult(False, math.nan, _text(f"Unknown parameter {name}"), "unknown")
         try:
             if isinstance(value, (str, bytes, bytearray, bool)):   # no "1.5", no True
                 raise TypeError(value)
             value = float(value)
         except (TypeError, ValueError):
-            return SetResult(False, self._values[name], _text(f"{name}: value not a number"))
+            return SetResult(False, self._values[name], _text(f"{name}: value not a number"),
+                             "not_a_number")
         refusal = self._refusal(spec, value)
         if refusal is not None:
-            return SetResult(False, self._values[name], _text(refusal))
+            return SetResult(False, self._values[name], _text(refusal[1]), refusal[0])
         old, new = self._values[name], float32(value)
         if new != old:
             self._values[name] = new

@@ -24,7 +24,9 @@ def measurement_drop_reason(m: Measurement, dt_us: int, last: Measurement | None
                             max_tick: int) -> str | None:
     """None: use ``m``. Else "non_finite", "envelope", "tick" or "jump". ``max_tick``:
     the largest tick that can have come by now (the caller's clock)."""
-    if not all(math.isfinite(v) for v in m[1:]):
+    isfinite = math.isfinite   # written out: this runs every tick of every vehicle
+    if not (isfinite(m.x_m) and isfinite(m.y_m) and isfinite(m.heading_rad)
+            and isfinite(m.surge_mps) and isfinite(m.yaw_rate_rps)):
         return "non_finite"
     if abs(m.x_m) > MAX_RANGE_M or abs(m.y_m) > MAX_RANGE_M or abs(m.surge_mps) > MAX_SURGE_MPS \
             or abs(m.yaw_rate_rps) > MAX_YAW_RATE_RPS:

@@ -56,10 +56,30 @@ class AutopilotStep:
         its tick or the last one used (the vehicle re-sends); else taken into ``taken``
         (tick -> measurement) if plausible, or dropped and counted."""
         tick = m.t_us // self.dt_us
-        if tick in taken or (self.last is not None and m == self.last):
+        if tick in taken or m == self.last:
             return
-        if self.measurement(m, max_tick):
+        why = measurement_drop_reason(m, self.dt_us, self.last, max_tick)
+        if why is None:
             taken[tick] = m
+        else:
+            self.measurement_drops[why] = self.measurement_drops.get(why, 0) + 1
+
+    def take(self, k: int, samples) -> Measurement | None:
+        """In-process: measurement k from the vehicle's ``samples`` of tick k (forged ones
+        first), each through ``offer``; None if none passed."""
+        if len(samples) == 1:   # the common case, without a dict
+            m = samples[0]
+            if m.t_us // self.dt_us == k and m != self.last:
+                why = measurement_drop_reason(m, self.dt_us, self.last, self.max_tick())
+                if why is None:
+                    return m
+                self.measurement_drops[why] = self.measurement_drops.get(why, 0) + 1
+                return None
+        taken: dict[int, Measurement] = {}
+        max_tick = self.max_tick()
+        for m in samples:
+            self.offer(m, max_tick, taken)
+        return taken.get(k)
 
     def measurement(self, m: Measurement, max_tick: int) -> bool:
         """True: ``m`` may be used for its tick; else dropped and counted by reason."""

@@ -117,13 +117,11 @@ def _loop(end, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, ever
             with uninterrupted():
                 ledger(bus.channel.take_settled(t_s))
         for i, plant, autopilot, vehicle in nodes:
-            taken = {}
-            for m in meas[i]:   # the forged samples of tick k, then the genuine one
-                autopilot.offer(m, autopilot.max_tick(), taken)
-            if k not in taken:   # a process would wait for it until it stalls
+            m = autopilot.take(k, meas[i])   # the forged samples of tick k, then the genuine one
+            if m is None:   # a process would wait for it until it stalls
                 raise RuntimeError(f"autopilot {i}: measurement {k} dropped as implausible "
                                    f"({autopilot.measurement_drops})")
-            sp, outbox, telemetry = autopilot.step(k, taken[k], inbox[i])
+            sp, outbox, telemetry = autopilot.step(k, m, inbox[i])
             inbox[i] = []
             if k % hb_every == 0:
                 vehicle.fc.state.on_companion_heartbeat(t_s)

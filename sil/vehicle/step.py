@@ -30,21 +30,25 @@ class VehicleStep:
         """What the sensors send for tick k (the plant at t_k): the scenario's forged
         samples of tick k first, then the genuine one."""
         m = self.plant.measurement()
-        return [forged_measurement(m, kind, self.dt_us) for kind in self.faults.get(k, ())] + [m]
+        kinds = self.faults.get(k)
+        if not kinds:
+            return [m]
+        return [forged_measurement(m, kind, self.dt_us) for kind in kinds] + [m]
 
     def now_s(self) -> float:
         return self.plant.t_us * 1e-6
 
     def check(self) -> None:
-        text = self.face.check(self.fc, self.now_s())
+        text = self.face.check(self.fc, self.plant.t_us * 1e-6)
         if text is not None:
             self.said.append(text)
 
     def accept(self, sp: Setpoint) -> None:
         """A companion setpoint, through the face (a Rover target is restamped and
         capped) and the setpoint guard; a drop is counted by reason and changes nothing."""
-        now = self.now_s()
-        sp = self.face.target(sp, self.plant.t_us, self.fc)
+        t_us = self.plant.t_us
+        now = t_us * 1e-6
+        sp = self.face.target(sp, t_us, self.fc)
         reason = self.fc.accept(sp, now)
         if reason is not None:
             self.fc.drops[reason] = self.fc.drops.get(reason, 0) + 1
@@ -55,7 +59,9 @@ class VehicleStep:
         """(u_d, r_d) for the inner loop, stamped now, and whether the motors run. The
         flight controller sees what the vehicle's sensors see: the sample now (the
         measurement's values) and the inner loop's sway estimate, never the truth."""
-        u, r, motors = self.fc.references(self.plant.measurement(), self.plant.v_hat)
+        plant = self.plant
+        sample = plant.measurement() if self.fc.holds_position else None
+        u, r, motors = self.fc.references(sample, plant.v_hat)
         u, r = self.face.references(u, r)
         return Setpoint(self.plant.t_us, u, r), motors
 

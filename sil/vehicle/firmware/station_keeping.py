@@ -106,7 +106,9 @@ def _clip(v: float, limit: float) -> float:
 
 def valid_sample(x: float, y: float, psi: float, u: float, r: float, v_hat: float) -> bool:
     """A sample the estimate may take (the module's rule)."""
-    if not all(math.isfinite(v) for v in (x, y, psi, u, r, v_hat)):
+    isfinite = math.isfinite   # written out: this runs every tick of every vehicle
+    if not (isfinite(x) and isfinite(y) and isfinite(psi) and isfinite(u) and isfinite(r)
+            and isfinite(v_hat)):
         return False
     return (abs(x) <= POS_MAX_M and abs(y) <= POS_MAX_M and abs(u) <= U_MAX_MPS
             and abs(v_hat) <= U_MAX_MPS and abs(r) <= R_MAX_RPS)

@@ -91,6 +91,20 @@ class TlogWriter:
         self.close()
 
 
+def source_address_for(host: str) -> str:
+    """The local address this host's routing would send from to reach ``host`` (a UDP
+    socket's connect sends nothing); "0.0.0.0" (any) when there is no route now, so a
+    link bound to it can still reach the host once the route comes back."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect((host, 9))
+        return probe.getsockname()[0]
+    except OSError:
+        return "0.0.0.0"
+    finally:
+        probe.close()
+
+
 class UdpEndpoint:
     """One side of a UDP link on a plain socket.
 
@@ -150,11 +164,17 @@ class UdpEndpoint:
             self.tap.write(self.tap_clock(), data)  # type: ignore[misc]
 
     def send_to(self, data: bytes, address: tuple[str, int]) -> bool:
-        """One datagram to ``address`` (the peer's tap is ``send``'s); False if refused."""
+        """One datagram to ``address`` (the peer's tap is ``send``'s); False if it did not
+        go. A send never fails the caller: a link that is down (no route, network down,
+        a full buffer) is counted by its errno name (``send_ENETUNREACH``, ...) and the
+        next datagram tries again, as UDP is meant to be used."""
         try:
             self._sock.sendto(data, address)
         except ConnectionRefusedError:  # a late ICMP "port unreachable" from an earlier send
             self.counters["refused"] += 1
+            return False
+        except OSError as exc:          # ENETUNREACH, EHOSTUNREACH, ENETDOWN, ENOBUFS, ...
+            self.counters["send_" + (errno.errorcode.get(exc.errno, "error"))] += 1
             return False
         self.counters["sent"] += 1
         return True

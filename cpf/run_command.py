@@ -10,6 +10,7 @@ import tomli_w
 
 from runtime.config import load_scenario
 from runtime.errors import ConfigError
+from runtime.process import STOPS, redeliver_swallowed_stops, stop_requested
 from runtime.run_end import check_runnable
 from sil.runner.nodes import check_secret_files
 
@@ -71,6 +72,19 @@ def simulate(loaded, mode: str, out, show: bool, recorder, ledger=None):
 
 
 def run_command(args) -> int:
+    """``cpf run`` (``_run``), leaving the caller's signal handling as it found it."""
+    saved = {n: signal.getsignal(n) for n in (signal.SIGINT, signal.SIGTERM)}
+    hook = sys.unraisablehook
+    try:
+        return _run(args)
+    finally:
+        for n, handler in saved.items():
+            signal.signal(n, handler)
+        sys.unraisablehook = hook
+        STOPS["signum"], STOPS["handled"] = None, False
+
+
+def _run(args) -> int:
     """Exit status: 0 completed, 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM,
     1 failed; the run directory is written in every case, with metrics.json ``status``
     saying which."""
@@ -79,6 +93,8 @@ def run_command(args) -> int:
 
     _STOP["signum"] = signal.SIGINT
     signal.signal(signal.SIGTERM, _interrupt)   # a SIGTERM ends the run as Ctrl-C does
+    signal.signal(signal.SIGINT, _interrupt)
+    redeliver_swallowed_stops()   # a stop that lands in a callback is asked again
     if getattr(args, "supervised", False):
         from runtime.process import Stopped, die_with_parent
         try:
@@ -158,8 +174,11 @@ _STOP = {"signum": signal.SIGINT}   # what interrupted the run: its exit status 
 
 def _interrupt(signum, frame):
     """SIGTERM as Ctrl-C, once: a second one (a supervised run gets one more each time a
-    thread of its dead parent goes, PR_SET_PDEATHSIG) must not break the clean-up."""
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    thread of its dead parent goes, PR_SET_PDEATHSIG) must not break the clean-up
+    (runtime/process.py ``stop_requested``; a first one swallowed by a callback is
+    asked again)."""
+    if not stop_requested(signum):
+        return
     _STOP["signum"] = signum
     raise KeyboardInterrupt
 

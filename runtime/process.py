@@ -29,19 +29,55 @@ class Stopped(Exception):
 STOP_GRACE_S = 5.0   # after a stop request the process is gone within this, whatever hangs
 
 
+# the stop request this process is handling (signum), and whether its exception is
+# being handled (a later request is then ignored, unless that exception was swallowed)
+STOPS: dict = {"signum": None, "handled": False}
+REDELIVER_S = 0.02   # a swallowed stop is asked again this soon
+
+
+def stop_requested(signum: int) -> bool:
+    """Record a stop request; False while an earlier one is being handled (ignore it)."""
+    if STOPS["handled"]:
+        return False
+    STOPS["signum"], STOPS["handled"] = signum, True
+    return True
+
+
+def _unraisable(args) -> None:
+    """A stop raised by a signal handler while Python ran a callback or a finalizer (an
+    import lock's, logging's) cannot propagate: Python would print it and drop it, and
+    the stop would be lost. Ask again a moment later instead, so that it lands in
+    ordinary code; anything else goes to Python's own hook."""
+    if isinstance(args.exc_value, (Stopped, KeyboardInterrupt)) and STOPS["signum"] is not None:
+        STOPS["handled"] = False
+        timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), STOPS["signum"]))
+        timer.daemon = True
+        timer.start()
+        return
+    sys.__unraisablehook__(args)
+
+
+def redeliver_swallowed_stops() -> None:
+    sys.unraisablehook = _unraisable
+
+
 def _raise_stopped(signum, frame):
     # the cleanup this starts (rows to disk, sockets and Zenoh sessions closed) gets
     # STOP_GRACE_S; a close that hangs (a futex wait inside a native library, seen under
     # CPU load) cannot keep the process alive past it
-    timer = threading.Timer(STOP_GRACE_S, os._exit, (128 + signum,))
-    timer.daemon = True
-    timer.start()
+    first = STOPS["signum"] is None
+    STOPS["signum"], STOPS["handled"] = signum, True
+    if first:
+        timer = threading.Timer(STOP_GRACE_S, os._exit, (128 + signum,))
+        timer.daemon = True
+        timer.start()
     raise Stopped(signal.Signals(signum).name, signum)
 
 
 def install_stop_handlers() -> None:
     signal.signal(signal.SIGTERM, _raise_stopped)
     signal.signal(signal.SIGINT, _raise_stopped)
+    redeliver_swallowed_stops()
 
 
 def die_with_parent() -> None:

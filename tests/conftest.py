@@ -91,6 +91,7 @@ FILES = {
     "test_repo_standalone.py": UNIT, "test_run_end.py": UNIT,
     "test_vehicle_hostile.py": UNIT, "test_node_life_cycle.py": UNIT,
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
+    "test_link_failures.py": UNIT,
     "test_station_keeping.py": UNIT,
     # mostly in process; the tests below that start a process are listed in TESTS
     "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,

@@ -34,7 +34,7 @@ from pathlib import Path
 from comms.build import uses_distance
 from comms.link_signing import link_signing
 from comms.mavlink_codec import PLANT_COMPONENT
-from comms.mavlink_udp import TlogWriter, UdpEndpoint
+from comms.mavlink_udp import TlogWriter, UdpEndpoint, source_address_for
 from comms.mavlink_vehicle import VehicleCodec, parse_request, request_target
 from comms.messages import encode_truth
 from comms.zenoh_auth import node_auth
@@ -97,7 +97,9 @@ class PlantProcess(Node):
         if gcs is not None:
             self.links["gcs"] = FcLink(
                 "gcs", vehicle_id,
-                UdpEndpoint(scn.endpoints.plant_host, 0, *gcs, tap=self.tlog, tap_clock=sim_us),
+                # from the address that reaches the GCS (plant_host may be this boat's
+                # loopback, which cannot send to a GCS on another host)
+                UdpEndpoint(source_address_for(gcs[0]), 0, *gcs, tap=self.tlog, tap_clock=sim_us),
                 VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=gcs,
                 **signing.get("gcs", {}))
         rates = {"companion": StreamRates(dict(self.face.companion_rates)),

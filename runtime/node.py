@@ -129,16 +129,20 @@ class Node:
 
     # ---- owned by the base ------------------------------------------------------------
 
-    def wait(self, what: str, done, poll, stall_s: float | None = None) -> None:
+    def wait(self, what, done, poll, stall_s: float | None = None) -> None:
         """Poll until ``done()``; ``poll()`` False for ``stall_s`` (default the node's)
-        in a row: ``Stalled``."""
+        in a row: ``Stalled``. ``what``: a text, or a callable giving it (made only for
+        the message: the lockstep driver waits every tick)."""
+        if done():
+            return
         limit = self.stall_s if stall_s is None else stall_s
         last = time.monotonic()
         while not done():
             if poll():
                 last = time.monotonic()
             elif time.monotonic() - last > limit:
-                raise Stalled(f"{self.name}: no {what} in {limit:.0f} s")
+                text = what() if callable(what) else what
+                raise Stalled(f"{self.name}: no {text} in {limit:.0f} s")
 
     def run_lockstep(self) -> dict:
         """The lockstep driver; the loop's statistics (wall from tick 0's start, the
@@ -148,7 +152,7 @@ class Node:
         self.begin_lockstep()
         k = 0
         while self.running(k):
-            self.wait(self.awaiting(k), lambda: self.due(k), lambda: self.inputs(k))
+            self.wait(lambda: self.awaiting(k), lambda: self.due(k), lambda: self.inputs(k))
             if not self.running(k):   # the end came while tick k waited
                 break
             if k == 0:

@@ -232,10 +232,10 @@ class PlantProcess(Node):
         self.publish(0)
 
     def running(self, k: int) -> bool:
-        return k < self.n_ticks and not self.shut_down()
+        return k < self.n_ticks and self.server.shutdown_at is None
 
     def due(self, k: int) -> bool:
-        return k in self.pending or self.shut_down()
+        return k in self.pending or self.server.shutdown_at is not None
 
     def awaiting(self, k: int) -> str:
         return f"setpoint for tick {k}"

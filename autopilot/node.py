@@ -23,7 +23,7 @@ from autopilot.core.outer_loop import (OuterLoopGains, gamma_accel_strategy2,
                                        gamma_rate_strategy1, position_error,
                                        speed_references)
 from autopilot.core.paths import LanePath
-from comms.messages import ACK, LOST, STATE, GammaMessage
+from comms.messages import ACK, JOINED, LOST, STATE, GammaMessage
 from runtime.signals import Measurement, Setpoint
 
 
@@ -42,6 +42,10 @@ class AutopilotConfig:
     dt_us: int                   # control period [us]
     kalman: KalmanTuning | None = None   # None: observer (6); else the Kalman filter
     control_position: str = "measured"   # or "estimate": e from the observer's position
+
+
+# resume(): the window around the undisturbed target, +-(30 m + 25 % of its travel)
+RESUME_WINDOW_M, RESUME_WINDOW_FRACTION = 30.0, 0.25
 
 
 class Telemetry:
@@ -77,8 +81,29 @@ class AutopilotNode:
             c.receive_state(msg.sender, msg.seq, msg.t_send, msg.gamma, t_now)
         elif msg.kind == LOST:
             c.lose(msg.sender)
+        elif msg.kind == JOINED:
+            c.rejoined(msg.sender)
         elif msg.kind == ACK and msg.ack_sender == self.cfg.vehicle_id:
             c.receive_ack(msg.sender, msg.ack_seq, t_now, msg.gamma)
+
+    def resume(self, meas: Measurement, seq: int) -> float:
+        """Restarted mid-run (an autopilot process started again while its vehicle went
+        on): the target is put back where the vehicle is, on its lane
+        (``LanePath.nearest_gamma``: the nearest point within a window around where an
+        undisturbed target would be at t_k, gamma_i(0) + v_bar_d t_k),
+        Strategy II's gamma_dot at the speed profile's; the coordinator restarts its own
+        estimates there and owes every neighbour its gamma (``Coordinator.resume``);
+        sequence numbers go on after ``seq``, the last the fleet had from this vehicle.
+        Returns the gamma."""
+        cfg = self.cfg
+        g0, t = float(cfg.gamma0[cfg.vehicle_id]), meas.t_us * 1e-6
+        nominal = g0 + cfg.speed_profile.speed(g0) * t      # where an undisturbed target is
+        window = RESUME_WINDOW_M + RESUME_WINDOW_FRACTION * abs(nominal - g0)
+        self.gamma = cfg.lane.nearest_gamma(meas.x_m, meas.y_m, nominal - window, nominal + window)
+        self.gamma_dot = cfg.speed_profile.speed(self.gamma)
+        self.coordinator.resume(self.gamma)
+        self.seq = max(self.seq, seq)
+        return self.gamma
 
     def _outbox(self, t_next_us: int) -> list[GammaMessage]:
         """The gamma messages (stamped t_k+1) and "received" replies of this tick."""

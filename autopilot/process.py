@@ -30,7 +30,8 @@ from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
 from comms.link_signing import link_signing
 from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, VehicleCodec
-from comms.messages import LOST, STOP, GammaMessage, encode
+from comms.messages import CLOCK, HELLO, LOST, STOP, GammaMessage, encode
+from comms.mission_time import HELLO_EVERY_S
 from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
@@ -98,10 +99,10 @@ class AutopilotProcess(Node):
         self.arrived: list[GammaMessage | None] = []  # rx payloads not yet taken (None: dropped)
         self.taken = 0                                # rx payloads handed to ticks so far
         self.measurements: dict[int, Measurement] = {}
-        self.last_used_wall = 0.0                     # when the last tick ran (wall clock)
         self.last_k = -1                              # real time: the last tick run
         self.last_setpoint = b""
-        self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0}
+        self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0,
+                       "measurements_before_start": 0}
         # lockstep: where the wall time went (waits for the router and for the plant, own work)
         self.time_split = {"release_s": 0.0, "measurement_s": 0.0, "compute_s": 0.0}
 
@@ -119,6 +120,9 @@ class AutopilotProcess(Node):
                           "reached the end of the path)", flush=True)
                 self.stop_requested = True
                 continue
+            if ok and msg.kind == CLOCK:   # real time: the mission time (comms/mission_time.py)
+                self.timing.mission.on_clock(msg.gamma, msg.t_send, msg.ack_seq, time.time())
+                continue
             if ok and msg.kind == LOST:
                 print(f"autopilot {self.vid}: neighbour {msg.sender} lost (silent); coordinating "
                       "without it until it is heard again", flush=True)
@@ -127,10 +131,11 @@ class AutopilotProcess(Node):
 
     def drain_mavlink(self, timeout_s: float) -> bool:
         signals = self.port.signals(timeout_s)
-        last = self.intake.last
-        # real time: ticks pass on the wall clock too
-        max_tick = self.intake.max_tick(
-            0 if last is None else self.timing.measurement_horizon(self.last_used_wall))
+        max_tick = self.timing.max_tick(self.intake)
+        if max_tick is None:   # real time, before the mission epoch: nothing is used yet
+            self.counts["measurements_before_start"] += sum(isinstance(s, Measurement)
+                                                            for s in signals)
+            return bool(signals)
         for s in signals:
             if isinstance(s, Measurement):
                 self.intake.offer(s, max_tick, self.measurements)
@@ -205,6 +210,58 @@ class AutopilotProcess(Node):
             self.time_split[stage] += time.perf_counter() - t0
         return got
 
+    def begin_realtime(self) -> None:
+        """The mission time first (``join_mission``); then, joining a mission under way
+        with the vehicle still at its t = 0 (a late bring-up), its clock is set to the
+        mission's tick (a setpoint stamped then, holding still) so that it ticks with the
+        fleet; a vehicle already running (this autopilot restarted) is taken as it is."""
+        k0 = self.join_mission()
+        self.wait("measurement from the plant", lambda: bool(self.measurements),
+                  lambda: self.drain_mavlink(0.2))
+        if k0 > 0 and max(self.measurements) == 0:
+            self.port.now_us = k0 * self.dt_us
+            self.port.send(self.port.codec.encode_setpoint(Setpoint(k0 * self.dt_us, 0.0, 0.0),
+                                                           self.vid))
+            self.measurements.clear()
+            self.last_k = k0
+        else:   # the first tick is the newest measurement's: none skipped before it
+            self.last_k = max(self.measurements) - 1
+
+    def join_mission(self) -> int:
+        """Real time: HELLO to the router (with a HEARTBEAT to the vehicle, which waits
+        for its companion meanwhile) every HELLO_EVERY_S until a CLOCK gives the mission
+        epoch, then sleep until it; the mission's tick now (0 unless joining late)."""
+        mission = self.timing.mission
+        hello = encode(GammaMessage(self.vid, 0, 0.0, 0.0, HELLO))
+        last = [-HELLO_EVERY_S]
+
+        def poll() -> bool:
+            if time.monotonic() - last[0] >= HELLO_EVERY_S:
+                last[0] = time.monotonic()
+                self.bus.send(hello)
+                self.port.send(self.heartbeat_packet())
+            self.drain_mavlink(0.0)
+            return self.drain_bus(0.1)
+        self.drain_bus(0.0)      # what queued during the bring-up (stale for offsets)
+        mission.measuring = True
+        try:   # a CLOCK that answers this HELLO (the epoch, and a fresh offset)
+            self.wait("mission time (a CLOCK) from the router",
+                      lambda: mission.epoch is not None and mission.offsets, poll)
+        finally:
+            mission.measuring = False
+        ahead = mission.epoch - time.time()
+        if ahead > self.stall_s:
+            raise Stalled(f"autopilot {self.vid}: the mission epoch is {ahead:.0f} s ahead of this "
+                          "host's clock: are the hosts' clocks synchronised (NTP)?")
+        if ahead > 0:
+            time.sleep(ahead)
+        k0 = mission.tick_at(time.time())
+        offsets = mission.stats()
+        print(f"autopilot {self.vid}: mission time " + (f"under way: joining at tick {k0}"
+              if k0 else "0 now") + f" (clock offset to the router, latency included: "
+              f"{offsets['offset_min_ms']:g} ms)", flush=True)
+        return k0
+
     def next_tick(self) -> int | None:
         """Real time: the newest measurement newer than the last tick's (older ones are
         skipped ticks, counted), with everything the bus has."""
@@ -257,8 +314,11 @@ class AutopilotProcess(Node):
     def tick(self, k: int, meas: Measurement, inbox: list[GammaMessage], command: bool = True) -> None:
         """One control tick; ``command`` False (a stock vehicle handed over to a person):
         the node steps, its messages go out, no setpoint does."""
-        self.last_used_wall = time.monotonic()
         self.port.now_us = meas.t_us
+        if self.node.tick is None and k > 0:   # real time: joining a mission under way
+            gamma = self.node.resume(meas, self.timing.last_seq())
+            print(f"autopilot {self.vid}: joined at t = {k * self.dt_us * 1e-6:g} s with "
+                  f"gamma = {gamma:.1f} m (the vehicle's place on its lane)", flush=True)
         sp, outbox, telemetry = self.intake.step(k, meas, inbox)
         codec = self.port.codec
         for msg in outbox:

@@ -9,10 +9,12 @@ the inbox filter's margin ahead of this vehicle's time is refused. The run ends 
 mark (a run until the path end) or after the fixed duration's last tick.
 
 Real time (``RealtimeTime``): each measurement of the plant's fixed-rate loop drives a
-tick; progress goes to the router as READY messages on Zenoh; each autopilot counts time
-from its own start, so there is no shared clock to check stamps against, and measurement
-stamps may run ahead by the wall time since the last tick. The router ends a run until the
-path end with a STOP message.
+tick; progress goes to the router as READY messages on Zenoh. Tick 0 is the mission
+epoch the router announces (CLOCK messages, comms/mission_time.py), the same instant on
+every host, so a measurement may carry at most the mission's tick now (and the slack of
+autopilot/plausibility.py). Gamma stamps are not checked against this vehicle's clock
+(the hosts' clocks agree only as well as NTP keeps them). The router ends a run until
+the path end with a STOP message.
 """
 from __future__ import annotations
 
@@ -21,7 +23,10 @@ from collections import Counter
 
 from comms import lockstep_clock
 from comms.mavlink_udp import UdpEndpoint, resolved
-from comms.messages import ACK, LOST, READY, STATE, STOP, DecodeError, GammaMessage, encode
+from autopilot.plausibility import AHEAD_TICKS
+from comms.messages import (ACK, CLOCK, JOINED, LOST, READY, STATE, STOP, DecodeError,
+                            GammaMessage, encode)
+from comms.mission_time import MissionClock
 
 RESEND_READY_S = 0.2   # lockstep: re-send READY after this much silence from the router
 
@@ -42,8 +47,11 @@ class LockstepTime:
         """This vehicle's sim time for the inbox filter's future-stamp check."""
         return ((tick + 1) if tick is not None else 0) * self.dt_us * 1e-6
 
-    def measurement_horizon(self, last_wall: float) -> int:
-        """Ticks a measurement may run ahead of the last one used, beyond the next."""
+    def max_tick(self, intake) -> int:
+        """The largest tick a measurement may carry now: the next one and the slack."""
+        return intake.max_tick(0)
+
+    def last_seq(self) -> int:
         return 0
 
     def ready(self, bus, k: int, arrived: int) -> None:
@@ -114,16 +122,25 @@ class LockstepTime:
 
 
 class RealtimeTime:
-    kinds = (STATE, ACK, LOST, STOP)
+    kinds = (STATE, ACK, LOST, STOP, CLOCK, JOINED)
 
     def __init__(self, vehicle_id: int, dt_us: int):
         self.vid, self.dt_us = vehicle_id, dt_us
+        self.mission = MissionClock(dt_us)
 
     def now_s(self, tick: int | None) -> None:
-        return None   # no shared clock: no future-stamp check
+        return None   # hosts' clocks agree only to NTP's accuracy: no future-stamp check
 
-    def measurement_horizon(self, last_wall: float) -> int:
-        return int((time.monotonic() - last_wall) / (self.dt_us * 1e-6))
+    def max_tick(self, intake) -> int | None:
+        """The mission's tick now and the slack; None before the epoch is known (no
+        measurement is used before the mission starts)."""
+        if self.mission.epoch is None:
+            return None
+        return self.mission.tick_at(time.time()) + 1 + AHEAD_TICKS
+
+    def last_seq(self) -> int:
+        """The highest sequence number the router has had from this vehicle."""
+        return self.mission.last_seq
 
     def ready(self, bus, k: int, arrived: int) -> None:
         bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY,
@@ -139,8 +156,8 @@ class RealtimeTime:
     def loop_extra(self, time_split: dict) -> dict:
         return {}
 
-    def counters(self) -> None:
-        return None
+    def counters(self) -> dict:
+        return {"mission": self.mission.stats()}
 
     def close(self) -> None:
         pass

@@ -23,6 +23,20 @@ refused with reason ``version``.
   has reached the end of the path; the addressee stops after its tick (real time).
   The router refuses it on every ``tx`` key and the inbox filter drops one from any
   other sender (``stop_not_from_router``).
+
+The mission time (real time; docs/deployment.md "Mission time"):
+- HELLO (vehicle -> router): the sender has (re)started and asks for the mission
+  time; repeated until a CLOCK answers;
+- CLOCK (router only, ``sender`` ROUTER_ID, addressed): ``gamma`` carries the mission
+  epoch, the UNIX time [s] of tick 0 (0: not decided yet, the router waits for the
+  fleet), ``t_send`` the router's wall clock at sending [UNIX s],
+  ``ack_seq`` the highest sequence number the router has had from the addressee (a
+  restarted vehicle numbers on from it, so its neighbours do not drop its messages as
+  duplicates); the inbox filter drops one from any other sender
+  (``clock_not_from_router``);
+- JOINED (router only, ``sender`` the vehicle, like LOST): vehicle ``sender`` has
+  restarted or come back after a loss; what it knew of its neighbours is gone, so each
+  neighbour owes it its gamma.
 """
 from __future__ import annotations
 
@@ -41,10 +55,13 @@ LOST = 4
 # STOP: from the router only, sender ROUTER_ID (vehicle ids are 1..255): the run ends
 STOP = 5
 ROUTER_ID = 0
-KINDS = (STATE, ACK, READY, RELEASE, LOST, STOP)
+HELLO, CLOCK, JOINED = 6, 7, 8   # the mission time and rejoining (module docstring)
+KINDS = (STATE, ACK, READY, RELEASE, LOST, STOP, HELLO, CLOCK, JOINED)
+FROM_ROUTER = {STOP: "stop_not_from_router", CLOCK: "clock_not_from_router"}
 _FORMAT = struct.Struct("<BBBBHHHHIIdd")
 WIRE_SIZE = _FORMAT.size
 MAX_ABS_GAMMA = 1e7  # [m]: far beyond any path; larger is garbage
+MAX_EPOCH_S = 1e10   # a CLOCK's epoch [UNIX s]: year 2286; larger is garbage
 
 
 class DecodeError(ValueError):
@@ -86,7 +103,8 @@ def decode(payload: bytes) -> GammaMessage:
         raise DecodeError("malformed", f"kind {kind}")
     if not (math.isfinite(t_send) and math.isfinite(gamma)):
         raise DecodeError("non_finite")
-    if abs(gamma) > MAX_ABS_GAMMA or t_send < 0.0:
+    if t_send < 0.0 or (not 0.0 <= gamma <= MAX_EPOCH_S if kind == CLOCK
+                        else abs(gamma) > MAX_ABS_GAMMA):
         raise DecodeError("out_of_range", f"gamma={gamma}, t_send={t_send}")
     return GammaMessage(sender, seq, t_send, gamma, kind, ack_sender, ack_seq, dst)
 
@@ -101,8 +119,8 @@ class InboxFilter:
     """Drops (and counts by reason) what a vehicle must not act on.
 
     Reasons: the DecodeError reasons, ``unknown_sender``, ``own_message``,
-    ``stop_not_from_router`` (a STOP whose sender is not the router or that is
-    addressed to another vehicle), ``future_stamp`` (t_send beyond the receiver's clock ``now_s`` + FUTURE_MARGIN_S;
+    ``stop_not_from_router`` / ``clock_not_from_router`` (a STOP / CLOCK whose sender
+    is not the router or that is addressed to another vehicle), ``future_stamp`` (t_send beyond the receiver's clock ``now_s`` + FUTURE_MARGIN_S;
     checked only where clocks are shared: lockstep and in-process), ``seq_jump``
     (further ahead of the sender's last accepted sequence number than lost messages
     explain), ``gamma_jump`` (a STATE gamma further from the sender's last accepted one,
@@ -133,9 +151,9 @@ class InboxFilter:
         return msg if self.accept(msg, now_s) else None
 
     def accept(self, msg: GammaMessage, now_s: float | None = None) -> bool:
-        if msg.kind == STOP:   # the router's alone; it changes no per-sender state
+        if msg.kind in FROM_ROUTER:   # the router's alone; no per-sender state changes
             if msg.sender != ROUTER_ID or msg.dst != self.own_id:
-                return self._drop("stop_not_from_router")
+                return self._drop(FROM_ROUTER[msg.kind])
             self.accepted += 1
             return True
         if msg.sender == self.own_id:

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 from comms.channel import Channel
 from comms.lockstep_clock import END, RELEASE, ClockMark
-from comms.messages import ACK, READY, STATE, DecodeError, decode, decode_truth
+from comms.messages import ACK, HELLO, READY, STATE, DecodeError, decode, decode_truth
 from runtime.run_end import RunEnd
 
 
@@ -52,6 +52,8 @@ class RouterCore:
         self.released_tick = -1
         self.rejected: Counter[str] = Counter()
         self.received: Counter[int] = Counter()    # payloads from each tx key, fences aside
+        self.last_seq: dict[int, int] = {}          # the highest seq had from each vehicle
+        self.hellos: list[int] = []                 # real time: HELLOs not yet answered
         self.delivered: Counter[int] = Counter()   # copies given to each rx key
         self.held: dict[int, tuple[int, int]] = {}  # vehicle -> READY (tick, count) ahead of its data
         self.fenced: set[int] = set()               # vehicles whose Zenoh fence is in
@@ -114,10 +116,15 @@ class RouterCore:
                 return _nothing()
             self.fenced.add(vehicle_id)
             return self._unhold(vehicle_id)
+        if msg.kind == HELLO and msg.sender == vehicle_id and now_us is not None:
+            self.hellos.append(vehicle_id)   # real time: it asks for the mission time
+            return _nothing()
         self.received[vehicle_id] += 1
         if msg.sender != vehicle_id:
             self.rejected["sender_mismatch"] += 1
         elif msg.kind in (STATE, ACK):
+            if msg.seq > self.last_seq.get(vehicle_id, 0):
+                self.last_seq[vehicle_id] = msg.seq
             args = (msg.sender, msg.seq, msg.kind, round(msg.t_send * 1e6), payload, now_us, msg.dst)
             if self.positions_needed and now_us is None:
                 self.deferred.append(args)

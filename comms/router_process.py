@@ -25,7 +25,9 @@ from comms.build import channel_from_scenario, uses_distance
 from comms.channel import LedgerFile
 from comms.lockstep_clock import READY, decode_mark, encode_mark
 from comms.mavlink_udp import UdpEndpoint, resolved
-from comms.messages import LOST, ROUTER_ID, STOP, DecodeError, GammaMessage, encode
+from comms.messages import (CLOCK, JOINED, LOST, ROUTER_ID, STOP, DecodeError, GammaMessage,
+                            encode)
+from comms.mission_time import CLOCK_EVERY_S, MissionStart
 from comms.router import RouterCore
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
@@ -76,6 +78,7 @@ class RouterProcess(Node):
         self.vehicle_timeout_s = scn.run.vehicle_timeout_s
         self.heard: dict[int, float] = {}         # real time: when each vehicle was last heard
         self.lost: dict[int, float] = {}          # vehicle -> router time it was declared lost
+        self.restarting: dict[int, int] = {}       # restarted vehicle -> its READY then
         self.ledger = LedgerFile(Path(run_dir) / "router.jsonl")   # streamed (take_settled)
         self.flushed_tick = 0
         self.lock = threading.Lock()   # the core and the ledger: main thread and Zenoh's
@@ -84,7 +87,10 @@ class RouterProcess(Node):
         self.done = threading.Event()   # lockstep: the core says the run has ended
         self.progress = 0               # lockstep: releases so far (the watchdog's sign of life)
         self.loop_cpu_s: float | None = None
-        self.t0 = 0.0                   # real time: the router's clock starts here
+        self.t0 = 0.0                   # real time: mission time 0 (monotonic clock)
+        self.mission = MissionStart(self.ids, scn.run.fleet_start_timeout_s)
+        self.clocks_sent = 0            # real time: CLOCK messages (their seq)
+        self.last_clock = -math.inf
         self.turn = -1                  # real time: delivery-loop turns
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
@@ -176,6 +182,8 @@ class RouterProcess(Node):
     # ---- real-time hooks ---------------------------------------------------------------
 
     def begin_realtime(self) -> None:
+        """Mission time 0 is not known yet (``answer_hellos`` decides it); until then
+        the router's clock counts from its start."""
         self.t0 = time.monotonic()
         if self.core.positions_needed:
             self.core.channel.positions = self.realtime_positions
@@ -199,8 +207,63 @@ class RouterProcess(Node):
             else:
                 self.heard[item[0]] = time.monotonic()
                 self.core.on_payload(*item, round((time.monotonic() - self.t0) * 1e6))
+        self.answer_hellos()
         self.turn += 1
         return self.turn
+
+    def answer_hellos(self) -> None:
+        """Real time, the mission time (comms/mission_time.py): each HELLO is answered by a
+        CLOCK; the epoch is decided once the fleet is up (then the router's own clock
+        moves to it, and every vehicle is told); every CLOCK_EVERY_S each vehicle is
+        told again. A HELLO from a vehicle that had run already is a restart: its
+        neighbours are told (JOINED) that they owe it their gamma."""
+        wall = time.time()
+        hellos, self.core.hellos = self.core.hellos, []
+        ready = self.core.ready
+        for i, then in list(self.restarting.items()):
+            if ready.get(i, -1) > then:   # ticking again: a later HELLO is a new restart
+                del self.restarting[i]
+        for i in hellos:   # a HELLO is repeated until answered: one restart, one notice
+            if i in ready and self.mission.epoch is not None and i not in self.restarting:
+                self.restarting[i] = ready[i]
+                self.rejoin(i, "restarted")
+            self.mission.hello(i, wall)
+        decided = self.mission.epoch is not None
+        epoch = self.mission.decide(wall)
+        if epoch is not None and not decided:
+            self.t0 = time.monotonic() + (epoch - time.time())
+            missing = self.mission.missing()
+            print(f"router: mission time 0 at {time.strftime('%H:%M:%S', time.gmtime(epoch))}"
+                  f".{int(epoch % 1 * 1000):03d} UTC ("
+                  + (f"starting without vehicles {missing}: not up in "
+                     f"{self.mission.timeout_s:g} s)" if missing else "every vehicle is up)"),
+                  flush=True)
+        targets = hellos
+        if epoch is not None and (not decided or time.monotonic() - self.last_clock >= CLOCK_EVERY_S):
+            self.last_clock = time.monotonic()
+            targets = self.ids
+        for i in dict.fromkeys(targets):
+            self.send_clock(i)
+
+    def send_clock(self, i: int) -> None:
+        """A CLOCK to vehicle i: the epoch (0: not yet), the router's wall clock, the
+        highest seq had from i."""
+        epoch = self.mission.epoch or 0.0
+        self.clocks_sent += 1
+        self.link.deliver(i, encode(GammaMessage(ROUTER_ID, self.clocks_sent, time.time(), epoch,
+                                                 CLOCK, ack_seq=self.core.last_seq.get(i, 0),
+                                                 dst=i)))
+
+    def rejoin(self, i: int, event: str) -> None:
+        """Vehicle i restarted or came back: recorded, and JOINED both ways: each
+        neighbour owes it its gamma, and it owes each neighbour its own."""
+        t_s = time.monotonic() - self.t0
+        self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": event})
+        print(f"router: vehicle {i} {event}; telling {list(self.neighbours_of[i])}", flush=True)
+        notice = len(self.lost_events)   # increasing: a later notice is not a duplicate
+        for j in self.neighbours_of[i]:
+            self.link.deliver(j, encode(GammaMessage(i, notice, t_s, 0.0, JOINED, dst=j)))
+            self.link.deliver(i, encode(GammaMessage(j, notice, t_s, 0.0, JOINED, dst=i)))
 
     def realtime_step(self, turn: int) -> None:
         """Silent vehicles, progress, the ledger, then every copy due by now."""
@@ -270,8 +333,7 @@ class RouterProcess(Node):
             if i in self.lost:
                 if heard > now - self.vehicle_timeout_s and heard >= self.lost[i]:
                     del self.lost[i]
-                    self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "rejoined"})
-                    print(f"router: vehicle {i} heard again: rejoined", flush=True)
+                    self.rejoin(i, "rejoined")
             elif now - heard > self.vehicle_timeout_s:
                 self.lost[i] = now
                 self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "lost"})
@@ -297,6 +359,8 @@ class RouterProcess(Node):
         stats = dict(self.core.channel.counts(), ended=ended, rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
+                     mission={"epoch_unix_s": self.mission.epoch,
+                              "started_without": self.mission.missing()},
                      clock=self.clock.stats() if self.clock is not None else {},
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)

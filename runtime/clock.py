@@ -21,9 +21,11 @@ class FixedRateLoop:
         self.lateness_s: list[float] = []
         self.deadline_misses = 0
 
-    def start(self) -> None:
-        self.t0 = self.now()
-        self.tick = 0
+    def start(self, ago_s: float = 0.0, tick: int = 0) -> None:
+        """Tick ``tick`` starts now, or ``ago_s`` ago (a loop that joins a clock already
+        running: tick 0 was at now - ago_s - tick * period)."""
+        self.t0 = self.now() - ago_s - tick * self.period
+        self.tick = tick
 
     def deadline(self, tick: int) -> float:
         return self.t0 + tick * self.period

@@ -26,6 +26,10 @@ class RunCfg(Section):
     # real time: a vehicle the router has not heard for this long is lost (its neighbours
     # are told and coordinate without it; the run ends when the others finish)
     vehicle_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+    # real time: the router starts the mission time (tick 0 for every node) once every
+    # vehicle has said HELLO after its bring-up, or this long after the first one did;
+    # a vehicle up later joins the mission under way (docs/deployment.md "Mission time")
+    fleet_start_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 60.0
     # real time: SCHED_FIFO priority of the plants' and autopilots' loops (0: normal
     # scheduling), as autopilots on Linux run theirs; refused by the OS (no CAP_SYS_NICE,
     # RLIMIT_RTPRIO 0), a node says so and runs at normal priority

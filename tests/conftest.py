@@ -87,7 +87,7 @@ FILES = {
     "test_mavlink_signing.py": UNIT, "test_mavlink_wire.py": UNIT, "test_messages.py": UNIT,
     "test_observer.py": UNIT, "test_outer_loop.py": UNIT,
     "test_path_config.py": UNIT, "test_path_shapes.py": UNIT, "test_paths.py": UNIT,
-    "test_plausibility.py": UNIT, "test_realtime_priority.py": UNIT,
+    "test_plausibility.py": UNIT, "test_mission_time.py": UNIT, "test_realtime_priority.py": UNIT,
     "test_repo_standalone.py": UNIT, "test_run_end.py": UNIT,
     "test_vehicle_hostile.py": UNIT, "test_node_life_cycle.py": UNIT,
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
@@ -112,6 +112,7 @@ FILES = {
     "test_vehicle_gcs.py": MULTI,         # realtime runs with a GCS
     "test_zenoh_auth.py": MULTI,          # Zenoh sessions with credentials
     "test_zenoh_bus.py": MULTI,           # Zenoh sessions
+    "test_rejoin.py": MULTI,              # a realtime fleet of standalone nodes, one restarted
 }
 TESTS = {
     ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
@@ -157,7 +158,8 @@ NOT_UNIT_FIXTURES = {
     "star",             # test_zenoh_auth.py: an authenticating Zenoh router
 }
 # On the wall clock: whole files, and tests of files otherwise not.
-REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py"}
+REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py",
+                  "test_rejoin.py"}
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
     ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),

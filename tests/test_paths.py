@@ -150,3 +150,28 @@ def test_constant_speed_profile():
     sp = ConstantSpeed(1.25)
     assert [sp.speed(g) for g in (-3.0, 0.0, 500.0)] == [1.25] * 3
     assert sp.dspeed_dgamma(12.0) == 0.0 and sp.lipschitz == 0.0
+
+
+@pytest.mark.parametrize("d", [-8.0, 0.0, 8.0])
+@pytest.mark.parametrize("gamma", [0.0, 12.3, 75.0, 149.0, 190.0, 260.0, 330.0, 500.0])
+def test_nearest_gamma_recovers_a_point_near_the_lane(d, gamma):
+    """A vehicle 0.3 m off its lane is put back at its own gamma (to the search's
+    resolution), also on a lawn-mower's turns, given a window around it."""
+    lane = LanePath(LM, d)
+    x, y, dx, dy = lane.point_and_derivative(gamma)
+    got = lane.nearest_gamma(x + 0.3 * -dy, y + 0.3 * dx, gamma - 60.0, gamma + 60.0)
+    assert got == pytest.approx(gamma, abs=0.3)
+
+
+def test_nearest_gamma_keeps_to_its_window():
+    """Between legs 1 and 2 of the lawn-mower (60 m apart), nearer leg 2: the whole lane's
+    nearest point is on leg 2, a window on leg 1 keeps it there; a reversed or empty
+    window is no error."""
+    lane = LanePath(LM, 0.0)
+    x1, y1, _, _ = lane.point_and_derivative(100.0)            # leg 1
+    x2, y2, _, _ = lane.point_and_derivative(LM.length / 2)    # leg 2
+    mid_x, mid_y = x1, (y1 + y2) / 2 + 1.0
+    assert lane.nearest_gamma(mid_x, mid_y, 0.0, LM.length) > 150.0
+    assert lane.nearest_gamma(mid_x, mid_y, 60.0, 140.0) == pytest.approx(100.0, abs=0.3)
+    assert lane.nearest_gamma(mid_x, mid_y, 140.0, 60.0) == pytest.approx(100.0, abs=0.3)
+    assert lane.nearest_gamma(mid_x, mid_y, 50.0, 50.0) == 50.0

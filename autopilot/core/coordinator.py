@@ -125,12 +125,30 @@ class Coordinator:
             for j in self.neighbours}
         self._replies: list[tuple[int, int, float]] = []
         self.lost: set[int] = set()   # neighbours the router declared silent
+        self.owed: set[int] = set()   # neighbours owed this vehicle's gamma (rejoined)
 
     def lose(self, neighbour: int) -> None:
         """A neighbour went silent: eq. (15) goes on over the others (with none left,
         v_tilde_d = 0: the target follows v_bar_d alone). It rejoins with its next gamma."""
         if neighbour in self.neighbours:
             self.lost.add(neighbour)
+
+    def rejoined(self, neighbour: int) -> None:
+        """A neighbour restarted or came back after a loss: what it knew of this vehicle
+        is gone, so this vehicle owes it its gamma (sent with the next tick, trigger or
+        not)."""
+        if neighbour in self.neighbours:
+            self.owed.add(neighbour)
+
+    def resume(self, gamma_own: float) -> None:
+        """This vehicle restarted mid-run at ``gamma_own``: its own estimate restarts
+        there in every block; its neighbours' estimates are unknown until each is heard
+        (coordinating without them meanwhile, as with a lost one), and each is owed
+        this vehicle's gamma at once."""
+        for block in self._unique_blocks:
+            block.reset(self.own, gamma_own)
+        self.lost.update(self.neighbours)
+        self.owed.update(self.neighbours)
 
     def hears(self, sender: int) -> bool:
         """Whether a gamma from ``sender`` is used (fleet blocks use every vehicle's)."""
@@ -202,10 +220,12 @@ class Coordinator:
             self.protocols[sender].on_ack(ack_seq, t_now, t_update)
 
     def sends_due(self, gamma_own: float, tick: int) -> list[int]:
-        """Destinations to send gamma to now: [0] (every neighbour) or neighbour ids."""
+        """Destinations to send gamma to now: [0] (every neighbour) or neighbour ids; a
+        neighbour owed it (``rejoined``) gets it whatever the trigger says."""
         if not self.protocols:
-            return [0] if self.broadcast_due(gamma_own, tick) else []
-        due = [j for j, p in self.protocols.items() if p.send_due(gamma_own, self.params.epsilon2)]
+            return [0] if self.owed or self.broadcast_due(gamma_own, tick) else []
+        due = [j for j, p in self.protocols.items()
+               if j in self.owed or p.send_due(gamma_own, self.params.epsilon2)]
         # as with protocol none, a trigger on one link sends on every link free to take
         # it: the vehicle's own estimate then restarts from the same gamma in all its
         # blocks (the common anchor the ``anchor`` estimator relies on)
@@ -213,6 +233,7 @@ class Coordinator:
 
     def commit_sends(self, sends: list[tuple[int, int]], gamma_own: float, t_send: float) -> None:
         """Record the messages sent: [(dst, seq)]."""
+        self.owed.difference_update([j for j, _ in sends] if self.protocols else self.neighbours)
         if not self.protocols:
             self.commit_broadcast(gamma_own)
             return

@@ -130,6 +130,24 @@ class LanePath:
     def sample(self, gammas) -> list[tuple[float, float]]:
         return [self.point_and_derivative(g)[:2] for g in gammas]
 
+    def nearest_gamma(self, x: float, y: float, lo: float, hi: float, step_m: float = 0.5) -> float:
+        """The gamma in [lo, hi] of the lane point nearest (x, y) [m], to a tenth of
+        ``step_m`` (sampled, then refined around the best sample). The window is the
+        caller's prior on where the target can be: a lawn-mower's legs pass near each
+        other, so the nearest point of the whole lane may be on another leg. Used where
+        a target must be put back where its vehicle is (an autopilot restarted mid-run)."""
+        lo, hi = max(0.0, min(lo, hi)), min(self.centre.length, max(lo, hi))
+        if hi <= lo:
+            return lo
+
+        def d2(g: float) -> float:
+            px, py, _, _ = self.point_and_derivative(g)
+            return (px - x) ** 2 + (py - y) ** 2
+        n = max(2, int((hi - lo) / step_m) + 1)
+        g0 = min((lo + (hi - lo) * i / (n - 1) for i in range(n)), key=d2)
+        fine = step_m / 10.0
+        return min((min(hi, max(lo, g0 + fine * j)) for j in range(-10, 11)), key=d2)
+
 
 def lawnmower(leg_length: float, turn_radius: float, legs: int, first_turn: int = 1,
               x0: float = 0.0, y0: float = 0.0, heading: float = 0.0) -> CompositePath:

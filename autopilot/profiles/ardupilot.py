@@ -140,8 +140,9 @@ def run_stock(proc) -> dict:
     paused: str | None = None            # the kind of reason commanding is stopped for
     pauses: list[tuple[float, str]] = []
     vehicle_hb = None                     # the vehicle's own (component 1) last HEARTBEAT
-    loop.start()
-    for k in range(proc.n_ticks):
+    k0 = proc.join_mission()              # tick k at the mission epoch + k dt
+    loop.start(max(0.0, time.time() - proc.timing.mission.epoch) - k0 * dt_s, k0)
+    for k in range(k0, proc.n_ticks):
         if proc.stop_requested:   # the router's STOP (a run until the path end): the boat
             break                 # is left armed in GUIDED; Rover stops 3 s after the last target
         proc.drain_mavlink(0.0)

@@ -122,6 +122,7 @@ class PlantProcess(Node):
         self.last_gcs_poll = 0.0
         self.last_forward = 0.0
         self.shown_failsafe: str | None = None
+        self.companion_heard = 0.0               # wall time of the companion's last HEARTBEAT
         self.counts = {"duplicate_setpoints": 0, "future_setpoints": 0, "resends": 0}
 
     # ---- wiring to the flight controller -------------------------------------------
@@ -148,6 +149,7 @@ class PlantProcess(Node):
         if link.companion_heartbeats:
             self.fc.state.on_companion_heartbeat(now)
             link.companion_heartbeats = 0
+            self.companion_heard = time.monotonic()
         for msg in messages:
             target = request_target(msg)
             if target is not None and (target[0] not in (0, self.vid)
@@ -331,19 +333,30 @@ class PlantProcess(Node):
         return False   # only the shutdown counts
 
     def first_setpoint(self) -> None:
-        """Real time starts when the autopilot sends its first setpoint (after arming
-        and GUIDED): until then the vehicle holds at t = 0, serves its links and
-        repeats measurement 0, so a slow-starting autopilot misses no tick."""
+        """Real time starts when the autopilot sends its first setpoint (after arming,
+        GUIDED and the mission epoch: autopilot/process.py ``join_mission``): until then
+        the vehicle holds at t = 0, serves its links and repeats measurement 0, so a
+        slow-starting autopilot misses no tick; its HEARTBEATs keep the wait alive (the
+        fleet may wait for its last vehicle). A first setpoint stamped t_k > 0 (an
+        autopilot that joins a mission under way) sets the vehicle's clock to t_k."""
         got: list[Setpoint] = []
 
         def poll() -> bool:
+            heard = self.companion_heard
             self.poll_gcs(throttled=True)
             got.extend(self.serve(self.links["companion"], RESEND_S))
             if not got:
                 self.face.resend(self)
-            return False   # only a setpoint ends the wait
+            return self.companion_heard != heard
         self.wait("setpoint from the autopilot", lambda: bool(got), poll,
                   stall_s=self.stall_s + self.face.boot_extra_s)
+        k0 = max(0, min(got[0].t_us // self.dt_us, self.n_ticks - 1))
+        if k0 > 0:   # the mission is under way: the vehicle's clock joins it
+            self.node.t_us = k0 * self.dt_us
+            self.rt_step = k0 * self.node.steps_per_tick - 1
+            self.fc.state.on_companion_heartbeat(self.now_s())
+            print(f"plant {self.vid}: joining the mission under way at t = {self.now_s():g} s",
+                  flush=True)
         for sp in got:
             self.vehicle.accept(sp)
 

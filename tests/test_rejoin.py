@@ -1,0 +1,138 @@
+"""Real time, nodes started by hand as in the field: one mission time for the fleet, and
+an autopilot killed mid-run and started again takes its vehicle back and rejoins.
+
+One run (about 45 s of wall time): autopilot 3 comes up 3 s after the others (the router
+waits for it: tick 0 is one instant for all), autopilot 2 is SIGKILLed at mission time
+~8 s and started again ~4 s later.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import PAPER, ROOT
+from runtime.ports import free_port_base
+
+SCENARIO = PAPER / "strategy2-event.toml"
+DURATION_S = 30.0
+DT_S = 0.1
+
+
+def _epoch(run_dir: Path, timeout_s: float = 60.0) -> float:
+    """The mission epoch, from the router's log line's first appearance (wall clock)."""
+    deadline = time.monotonic() + timeout_s
+    log = run_dir / "router.log"
+    while time.monotonic() < deadline:
+        if log.exists() and "mission time 0" in log.read_text():
+            return time.time()
+        time.sleep(0.05)
+    raise AssertionError(f"no mission start in {timeout_s} s: {log.read_text() if log.exists() else ''}")
+
+
+@pytest.fixture(scope="module")
+def rejoin_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("rejoin")
+    base = free_port_base([1, 2, 3])
+    common = ["--scenario", str(SCENARIO), "--run-dir", str(run_dir), "--mode", "realtime",
+              "--set", f"endpoints.base_port={base}", "--set", f"run.duration_s={DURATION_S}",
+              "--set", "run.vehicle_timeout_s=3"]
+    procs: dict[str, subprocess.Popen] = {}
+
+    def start(name: str, *argv: str) -> None:
+        log = open(run_dir / f"{name}.log", "w")
+        procs[name] = subprocess.Popen([sys.executable, "-m", "cpf.cli", *argv, *common],
+                                       cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        start("router", "router")
+        for i in (1, 2, 3):
+            start(f"plant-{i}", "plant", "--vehicle", str(i))
+        for i in (1, 2):
+            start(f"autopilot-{i}", "autopilot", "--vehicle", str(i))
+        time.sleep(3.0)
+        start("autopilot-3", "autopilot", "--vehicle", "3")    # late: the fleet waits for it
+        t_start = _epoch(run_dir)
+        time.sleep(max(0.0, t_start + 8.0 - time.time()))
+        procs["autopilot-2"].send_signal(signal.SIGKILL)
+        procs["autopilot-2"].wait(timeout=10)
+        killed = procs.pop("autopilot-2")
+        time.sleep(4.0)
+        start("autopilot-2b", "autopilot", "--vehicle", "2")
+        codes = {name: p.wait(timeout=DURATION_S + 60) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert killed.returncode == -signal.SIGKILL
+    return run_dir, codes
+
+
+def _rows(run_dir: Path, name: str) -> np.ndarray:
+    stats = json.loads((run_dir / "raw" / f"{name}.json").read_text())
+    width = stats["rows"]["width"]
+    return np.fromfile(run_dir / "raw" / f"{name}.f64", dtype="<f8").reshape(-1, width)
+
+
+def test_every_node_ends_well(rejoin_run):
+    run_dir, codes = rejoin_run
+    logs = {n: (run_dir / f"{n}.log").read_text() for n in codes}
+    assert codes == {n: 0 for n in codes}, logs
+
+
+def test_one_tick_zero_for_the_fleet_though_a_vehicle_came_up_late(rejoin_run):
+    """Vehicle 3's autopilot started 3 s after the others; with zero channel delay each
+    copy reaches the router within a tick of the time tag it carries (a message stamped
+    t_k+1 is sent during tick k), for every sender: the clocks agree to a tick."""
+    run_dir, _ = rejoin_run
+    records = [json.loads(line) for line in (run_dir / "router.jsonl").read_text().splitlines()]
+    by_sender = {}
+    for r in records:
+        if r["fate"] == "delivered":
+            by_sender.setdefault(r["src"], []).append(r["t_deliver"] - r["t_send"])
+    assert sorted(by_sender) == [1, 2, 3]
+    for src, lags in by_sender.items():
+        assert -DT_S - 0.06 < min(lags) and max(lags) < 0.06, (src, min(lags), max(lags))
+    for i in (1, 3):
+        mission = json.loads((run_dir / "raw" / f"autopilot-{i}.json").read_text())["clock"]["mission"]
+        assert mission["epoch_unix_s"] > 1.7e9 and abs(mission["offset_min_ms"]) < 50.0
+
+
+def test_a_restarted_autopilot_takes_its_vehicle_back_and_rejoins(rejoin_run):
+    run_dir, _ = rejoin_run
+    router = json.loads((run_dir / "raw" / "router.json").read_text())
+    events = [(e["vehicle"], e["event"]) for e in router["lost_vehicles"]]
+    assert (2, "restarted") in events
+    assert {v for v, _ in events} == {2}, events           # 1 and 3 were never lost
+    assert router["end"]["reason"] == "duration" and router["end"]["last_tick"] == 299
+
+    plant = json.loads((run_dir / "raw" / "plant-2.json").read_text())
+    kinds = [(e["kind"], e["t_s"]) for e in plant["events"]]
+    held = [t for k, t in kinds if k == "failsafe"]
+    cleared = [t for k, t in kinds if k == "failsafe_cleared"]
+    assert held and cleared and cleared[-1] > held[0]       # held while alone, then back
+    assert not [t for t in held if t > cleared[-1]], kinds  # and not held again
+    assert plant["setpoint_drops"] == {}
+
+    log = (run_dir / "autopilot-2b.log").read_text()
+    assert "joining at tick" in log and "joined at t =" in log
+    rows = _rows(run_dir, "autopilot-2")
+    ticks = rows[:, 0]
+    restart_tick = next(t for t in ticks if t >= 100)   # rows of the second instance
+    assert restart_tick >= 110 and ticks[-1] == 299     # it ran to the end of the mission
+    # coordinating again (eq. 15 on each other's gamma): over the last 5 s vehicle 2,
+    # behind, hurries (v_tilde_d > 0) and its neighbour 1 waits for it (v_tilde_d < 0)
+    one = _rows(run_dir, "autopilot-1")
+    last_5s = lambda r: r[r[:, 0] >= 250]   # noqa: E731
+    assert (last_5s(rows)[:, 3] > 0.2).all() and (last_5s(one)[:, 3] < 0.0).all()
+    assert last_5s(one)[-1, 1] > last_5s(rows)[-1, 1]
+    for i in (1, 3):   # its messages were taken: numbered on from the fleet's count
+        stats = json.loads((run_dir / "raw" / f"autopilot-{i}.json").read_text())
+        assert "duplicate" not in stats["inbox_dropped"], stats["inbox_dropped"]
+        assert "gamma_jump" not in stats["inbox_dropped"], stats["inbox_dropped"]

@@ -2,7 +2,8 @@
 
 ``mavlink.signing``: with ``enabled``, the companion link is signed with the key in
 ``companion_key_file`` and the ground-station link with ``gcs_key_file`` (unsigned if
-empty). Key paths are relative to the scenario file; ``generate = true`` uses
+empty). Key paths are relative to the scenario file, and ``{vehicle}`` in one is
+replaced by the id of the vehicle whose process reads it; ``generate = true`` uses
 throwaway keys the harness wrote into ``<run_dir>/keys/`` instead. Keys are never
 logged. Link ids: 0 on the companion link, 1 on the GCS link. ``check_key_files``
 loads every key file the scenario names before anything starts (``cpf run``, ``cpf
@@ -14,6 +15,7 @@ import time
 from pathlib import Path
 
 from comms.mavlink_signing import KeyFileError, Signer, Verifier, load_key
+from runtime.config_vehicle import VEHICLE
 from runtime.errors import ConfigError
 from runtime.files import resolved
 
@@ -21,21 +23,30 @@ GENERATED = {"companion": "companion.key", "gcs": "gcs.key"}
 LINK_IDS = {"companion": 0, "gcs": 1}
 
 
-def key_path(loaded, run_dir, link: str) -> Path | None:
+FIELDS = {"companion": "companion_key_file", "gcs": "gcs_key_file"}
+
+
+def key_path(loaded, run_dir, link: str, vehicle: int | None = None) -> Path | None:
+    """The key file of ``link`` for the processes of ``vehicle`` (its id replaces
+    ``{vehicle}`` in the scenario's path); None if the link is unsigned."""
     cfg = loaded.scenario.mavlink.signing
     if not cfg.enabled:
         return None
     if cfg.generate:
         return Path(run_dir) / "keys" / GENERATED[link]
-    name = cfg.companion_key_file if link == "companion" else cfg.gcs_key_file
+    try:
+        name = cfg.key_file(FIELDS[link], vehicle)
+    except ValueError as exc:        # a per-vehicle key asked for without a vehicle
+        raise RuntimeError(str(exc)) from None
     return resolved(loaded.source.parent / name) if name else None
 
 
-def link_signing(loaded, run_dir) -> dict[str, dict]:
-    """{link: {"signer": Signer, "verifier": Verifier}} for the signed links."""
+def link_signing(loaded, run_dir, vehicle: int | None = None) -> dict[str, dict]:
+    """{link: {"signer": Signer, "verifier": Verifier}} for the signed links of
+    ``vehicle``'s processes (``vehicle`` is needed when a key path has ``{vehicle}``)."""
     out = {}
     for link in GENERATED:
-        path = key_path(loaded, run_dir, link)
+        path = key_path(loaded, run_dir, link, vehicle)
         if path is not None:
             try:
                 key = load_key(path)
@@ -46,17 +57,23 @@ def link_signing(loaded, run_dir) -> dict[str, dict]:
     return out
 
 
-def check_key_files(loaded) -> None:
-    """Every key file the scenario names (not the throwaway ones of ``generate``) is a
-    usable key file (``load_key``); else ConfigError naming the key and the file."""
+def check_key_files(loaded, vehicle: int | None = None) -> None:
+    """Every key file the scenario names for ``vehicle``'s processes (None: for every
+    vehicle's; not the throwaway ones of ``generate``) is a usable key file
+    (``load_key``); else ConfigError naming the key, the vehicle and the file."""
     cfg = loaded.scenario.mavlink.signing
     if not cfg.enabled or cfg.generate:
         return
-    for field in ("companion_key_file", "gcs_key_file"):
-        name = getattr(cfg, field)
-        if name:
+    ids = sorted(v.id for v in loaded.scenario.vehicles) if vehicle is None else [vehicle]
+    for field in FIELDS.values():
+        pattern = getattr(cfg, field)
+        if not pattern:
+            continue
+        for i in ids if VEHICLE in pattern else ids[:1]:
+            name = cfg.key_file(field, i)
             try:
                 load_key(loaded.source.parent / name)
             except KeyFileError as exc:   # names the file, never the key
-                raise ConfigError(f"mavlink.signing.{field} = {name!r}: {exc}",
+                which = f" (vehicle {i})" if VEHICLE in pattern else ""
+                raise ConfigError(f"mavlink.signing.{field} = {pattern!r}{which}: {exc}",
                                   source=str(loaded.source)) from None

@@ -34,12 +34,13 @@ from typing import Callable
 
 from comms.mavlink_wire import CHECKSUM_LEN, HEADER_LEN, MAGIC_V2, crc_mcrf4xx
 from runtime.errors import ConfigError
-from runtime.files import SECRET_MAX_BYTES, read_file
+from runtime.files import SECRET_MAX_BYTES, read_file, write_new_secret
 
 SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01T00:00:00Z
 IFLAG_SIGNED = 0x01                        # MAVLINK_IFLAG_SIGNED
 SIGNATURE_BLOCK_LEN = 13                   # link_id + timestamp + signature
 KEY_LEN = 32                               # [bytes]
+PASSPHRASE_BYTES = 24                      # a generated passphrase: 48 hex digits
 TICKS_PER_S = 100_000                      # timestamp unit is 10 us
 NEW_STREAM_WINDOW = 60 * TICKS_PER_S       # 6,000,000 ticks = 60 s
 _TIMESTAMP_LIMIT = 1 << 48                 # 6-byte field
@@ -102,15 +103,24 @@ def load_key(path: str | os.PathLike) -> bytes:
     return hashlib.sha256(line.encode("utf-8")).digest()
 
 
+def new_key_text() -> str:
+    """A new random key file's text: 64 hex digits (32 bytes from ``secrets``), one line."""
+    return secrets.token_hex(KEY_LEN) + "\n"
+
+
+def new_passphrase_text() -> str:
+    """A new random passphrase file's text, for a link a MAVProxy ground station signs:
+    MAVProxy's ``signing key`` (and ``~/.mavproxy/signing.keys``) takes a passphrase only
+    and uses sha256(passphrase as ASCII), as ``load_key`` does for it. 48 hex digits
+    (24 bytes from ``secrets``): never 64, so never read as a key itself; one word, no
+    character a shell or MAVProxy's command line treats specially."""
+    return secrets.token_hex(PASSPHRASE_BYTES) + "\n"
+
+
 def generate_key_file(path: str | os.PathLike) -> None:
-    """Write a new random key (64 hex digits from ``secrets``, one line) to ``path``
-    with mode 0o600. An existing file is never overwritten: FileExistsError."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    try:
-        os.fchmod(fd, 0o600)   # exact mode whatever the umask
-        os.write(fd, (secrets.token_hex(KEY_LEN) + "\n").encode("ascii"))
-    finally:
-        os.close(fd)
+    """Write a new random key (``new_key_text``) to ``path`` with mode 0o600. An
+    existing file is never overwritten: FileExistsError."""
+    write_new_secret(path, new_key_text())
 
 
 class Signer:

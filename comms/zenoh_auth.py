@@ -29,7 +29,7 @@ from pathlib import Path
 from comms.zenoh_keys import PREFIX, check_fleet
 from runtime.errors import ConfigError
 from runtime.files import (DICTIONARY_MAX_BYTES, SECRET_MAX_BYTES, check_directory, read_file,
-                           resolved)
+                           resolved, write_new_secret)
 
 DICTIONARY = "users.txt"
 READY = ".complete"          # written last by whoever generated a directory
@@ -42,6 +42,22 @@ class CredentialsError(RuntimeError):
 
 def users(vehicle_ids) -> list[str]:
     return ["router"] + [f"{role}-{i}" for i in sorted(vehicle_ids) for role in ("vehicle", "plant")]
+
+
+def new_passwords(vehicle_ids) -> dict[str, str]:
+    """{user: a new random password (128 bits from ``secrets``, 32 hex digits)} for every
+    user of the fleet (``users``)."""
+    return {u: secrets.token_hex(16) for u in users(vehicle_ids)}
+
+
+def credential_text(user: str, passwords: dict[str, str]) -> str:
+    """The text of ``<user>.cred``: that user's ``user:password`` line."""
+    return f"{user}:{passwords[user]}\n"
+
+
+def dictionary_text(passwords: dict[str, str]) -> str:
+    """The text of the router's ``users.txt``: one ``user:password`` line per user."""
+    return "".join(f"{u}:{p}\n" for u, p in passwords.items())
 
 
 def generate(directory: Path, vehicle_ids) -> None:
@@ -58,17 +74,11 @@ def generate(directory: Path, vehicle_ids) -> None:
         _wait_complete(directory)
         return
     os.close(fd)
-    entries = {u: secrets.token_hex(16) for u in users(vehicle_ids)}
-    _write(directory / DICTIONARY, "".join(f"{u}:{p}\n" for u, p in entries.items()))
-    for u, p in entries.items():
-        _write(directory / f"{u}.cred", f"{u}:{p}\n")
-    _write(directory / READY, "")
-
-
-def _write(path: Path, text: str) -> None:
-    fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
+    passwords = new_passwords(vehicle_ids)
+    write_new_secret(directory / DICTIONARY, dictionary_text(passwords))
+    for u in passwords:
+        write_new_secret(directory / f"{u}.cred", credential_text(u, passwords))
+    write_new_secret(directory / READY, "")
 
 
 def _wait_complete(directory: Path, timeout_s: float = 30.0) -> None:
@@ -119,10 +129,14 @@ def client_auth(directory: Path, user: str) -> dict:
 
 
 def router_auth(directory: Path, fleet: str, vehicle_ids) -> dict:
-    """Config entries of the router: its credentials, the dictionary, the ACL."""
+    """Config entries of the router: its credentials, the dictionary, the ACL. Turns on
+    the router's log of the sessions the authenticator refuses, with the reason
+    (comms/zenoh_session.py ``log_refused_sessions``)."""
     dictionary = Path(directory) / DICTIONARY
     dictionary_users(directory)      # the file rules: Zenoh reads it next
     name, password = credential(directory, "router")
+    from comms.zenoh_session import log_refused_sessions   # imports zenoh: only here
+    log_refused_sessions()
     return {"transport/auth/usrpwd": {"user": name, "password": password,
                                       "dictionary_file": str(resolved(dictionary))},
             "access_control": access_control(fleet, vehicle_ids)}

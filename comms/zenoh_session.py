@@ -12,7 +12,9 @@ link shares. A send after close raises ``BusClosedError``.
 from __future__ import annotations
 
 import math
+import os
 import queue
+import sys
 import threading
 
 # comms.zenoh_settings sets ZENOH_RUNTIME before zenoh is imported
@@ -23,6 +25,30 @@ import zenoh  # after ZENOH_RUNTIME is set
 _PRIORITY = zenoh.Priority.DATA
 _CONGESTION = zenoh.CongestionControl.BLOCK
 _RELIABILITY = zenoh.Reliability.RELIABLE
+
+
+#: Zenoh's own log (Rust, to stdout), which only the router turns on
+#: (``log_refused_sessions``): the target that accepts sessions, at DEBUG, writes a
+#: line for every session its user/password authenticator refuses, with the reason
+#: ("UsrPwd extension - Recv OpenSyn. Invalid user." or "... Invalid password."; Zenoh
+#: 1.10 names neither the user nor the address on it), and one for every session
+#: accepted ("New transport link accepted from <zid> ...: ... dst: tcp/<address>").
+#: Nothing per message. ``RUST_LOG`` is ignored here: with it at DEBUG for every
+#: target, Zenoh logs its whole configuration, the router's password included.
+REFUSALS_LOG = "zenoh_transport::unicast::establishment::accept=debug"
+
+
+def log_refused_sessions() -> None:
+    """Turn on ``REFUSALS_LOG`` in this process (once per process; later calls change
+    nothing). Uncoloured unless stdout is a terminal."""
+    if not sys.stdout.isatty():
+        os.environ.setdefault("NO_COLOR", "1")    # read by Zenoh's log formatter
+    rust_log = os.environ.pop("RUST_LOG", None)   # read by Zenoh's logger, at its start only
+    try:
+        zenoh.init_log_from_env_or(REFUSALS_LOG)
+    finally:
+        if rust_log is not None:
+            os.environ["RUST_LOG"] = rust_log
 
 
 class BusError(RuntimeError):

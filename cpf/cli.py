@@ -156,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     ov.add_argument("--title", default="", help="figure title (default: the run names)")
     from sil.runner.nodes import add_node_parsers
     add_node_parsers(sub)
+    from cpf.keys_command import add_keys_parser   # cpf keys: a deployment's secrets
+    add_keys_parser(sub)
     return parser
 
 
@@ -217,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sweep":
             from cpf.sweep_command import sweep_command
             return sweep_command(args)
+        if args.command == "keys":
+            from cpf.keys_command import keys_command
+            return keys_command(args)
         if args.command == "collect":
             from cpf.collect_command import collect_command
             return collect_command(args)

@@ -4,23 +4,53 @@ The keys that start a flight-controller parameter come from its declaration
 (sil/vehicle/firmware/parameters.py, via runtime/config_params.py)."""
 from __future__ import annotations
 
+import re
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator
 
 from runtime.config_base import Section
 from runtime.config_params import declared_keys
 
 
+VEHICLE = "{vehicle}"   # in a key file's path: the vehicle id of the process reading it
+_BRACED = re.compile(r"\{[^{}]*\}?|\}")
+
+
 class SigningCfg(Section):
     """MAVLink 2 signing per link. Key files hold 64 hex digits or a passphrase (key =
     sha256 of it, as MAVProxy derives it); never put a key in the scenario itself.
+    A key file's path may hold ``{vehicle}``, replaced by the id of the vehicle whose
+    process reads it (one key per vehicle, written once for the fleet:
+    ``"keys/vehicle-{vehicle}-companion.key"``); no other ``{...}`` is allowed.
     ``generate = true`` makes throwaway keys in the run directory (SIL runs only)."""
 
     enabled: bool = False
     companion_key_file: str = ""   # autopilot <-> vehicle; relative to the scenario file
     gcs_key_file: str = ""         # vehicle <-> ground station ("" = GCS link unsigned)
     generate: bool = False
+
+    @field_validator("companion_key_file", "gcs_key_file")
+    @classmethod
+    def _placeholders(cls, value: str, info: ValidationInfo) -> str:
+        bad = _BRACED.search(value.replace(VEHICLE, ""))
+        if bad:
+            raise ValueError(f"mavlink.signing.{info.field_name} = {value!r}: {bad.group()!r} is "
+                             f"not allowed; the only placeholder is {VEHICLE} (replaced by the "
+                             "vehicle id, e.g. 'keys/vehicle-{vehicle}-companion.key')")
+        return value
+
+    def key_file(self, field: str, vehicle: int | None) -> str:
+        """``field``'s path ("companion_key_file" or "gcs_key_file") for ``vehicle``:
+        ``{vehicle}`` replaced by its id. ValueError if the path has ``{vehicle}`` and
+        no vehicle is given."""
+        name = getattr(self, field)
+        if VEHICLE not in name:
+            return name
+        if vehicle is None:
+            raise ValueError(f"mavlink.signing.{field} = {name!r} names one key per vehicle "
+                             "({vehicle}), but no vehicle id was given")
+        return name.replace(VEHICLE, str(vehicle))
 
 
 class MavlinkCfg(Section):

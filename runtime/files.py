@@ -11,6 +11,8 @@ sees them (it recurses) and by a walk of what it returns. The file is opened
 non-blocking and checked again on the open descriptor, and read no further than its
 cap, so a file swapped for a FIFO or a device after the check is refused too.
 Every refusal is one ConfigError naming the file and the rule (exit status 2).
+The secrets the project writes (keys, credentials) are new 0600 files, never an
+existing one (``write_new_secret``).
 
 Names (``run.name``, a sweep's run ids): ``NAME`` (no separator, no ``..``, printable),
 at most ``NAME_MAX`` characters; a default directory made of one is checked, resolved,
@@ -112,6 +114,19 @@ def read_file(path, what: str, max_bytes: int) -> bytes:
         raise ConfigError(f"{what} {path}: is more than {max_bytes} bytes; a {what} may have "
                           f"at most {_size(max_bytes)}")
     return data
+
+
+def write_new_secret(path, text: str) -> None:
+    """A new file ``path`` holding ``text`` (ASCII), mode 0600 whatever the umask; an
+    existing file (or link) is never overwritten: FileExistsError."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC | os.O_NOFOLLOW, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        data = text.encode("ascii")
+        while data:
+            data = data[os.write(fd, data):]
+    finally:
+        os.close(fd)
 
 
 def check_directory(path, what: str) -> None:

@@ -93,6 +93,7 @@ FILES = {
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
     "test_station_keeping.py": UNIT,
+    "test_keys.py": UNIT,                 # cpf keys in process; its router test is listed in TESTS
     # mostly in process; the tests below that start a process are listed in TESTS
     "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,
     "test_plots.py": UNIT, "test_run_recording.py": UNIT, "test_sweep.py": UNIT,
@@ -125,6 +126,7 @@ TESTS = {
     ("test_sweep.py", "test_a_failed_run_is_recorded_and_does_not_stop_the_sweep"): MULTI,
     ("test_sweep.py", "test_ctrl_c_stops_every_run_keeps_finished_ones_and_writes_the_summary"): MULTI,
     ("test_sweep.py", "test_a_killed_sweep_leaves_no_run_behind"): MULTI,
+    ("test_keys.py", "test_a_router_with_the_shore_bundle_lets_in_a_boat_and_logs_a_refused_session"): MULTI,
     # slow: in process, over ~1 s each here (a parametrized test: all its cases together)
     ("test_estimators.py", "test_anchor_on_a_star_converges_as_the_full_eq14"): MULTI,   # 6 x 600 s
     ("test_estimators.py", "test_coordination_converges_below_eps2"): MULTI,  # 27 x 600 s, ~5 s
@@ -168,6 +170,7 @@ REALTIME_TESTS = {
     ("test_sweep_dask.py", "test_unreachable_scheduler_is_a_clear_error_and_runs_nothing"),
     ("test_vehicle_failsafe.py", "test_killed_autopilot_leaves_its_vehicle_in_hold"),
     ("test_zenoh_auth.py", "test_no_or_wrong_credentials_cannot_connect"),   # connect timeouts
+    ("test_keys.py", "test_a_router_with_the_shore_bundle_lets_in_a_boat_and_logs_a_refused_session"),
     ("test_zenoh_bus.py", "test_client_started_before_router_connects_when_it_comes_up"),
     ("test_zenoh_bus.py", "test_client_whose_router_never_comes_up_fails_in_bounded_time"),
     ("test_zenoh_bus.py", "test_close_is_idempotent_and_link_unusable_after"),

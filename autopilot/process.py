@@ -66,7 +66,7 @@ class AutopilotProcess(Node):
         if tlog:
             tlog.parent.mkdir(parents=True, exist_ok=True)
         # the vehicle, not this companion, talks to a ground station (sil/vehicle/links.py)
-        signing = link_signing(loaded, run_dir).get("companion", {})
+        signing = link_signing(loaded, run_dir, vehicle_id).get("companion", {})
         # what this autopilot drives (autopilot/profiles/): bring-up, kept state, its loop
         self.side = side_for(next(v for v in scn.vehicles if v.id == vehicle_id).profile)(scn)
         self.stock = self.side.state    # a stock boat's state from its streams, or None

@@ -67,7 +67,7 @@ def check_secret_files(loaded, role: str | None = None, vehicle: int | None = No
     "autopilot", "router"; None: every process of a run) will read, checked now under
     the file rules: ConfigError (exit 2) before any process starts or anything is written."""
     if role != "router":        # the router signs no MAVLink link
-        check_key_files(loaded)
+        check_key_files(loaded, vehicle)
     check_credentials(loaded, role, vehicle)
 
 

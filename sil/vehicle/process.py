@@ -86,7 +86,7 @@ class PlantProcess(Node):
         self.tlog = TlogWriter(run_dir / "mavlink" / f"fc-{vehicle_id}.tlog",
                                scn.mavlink.tlog_epoch_s * 1_000_000)
         sim_us = lambda: self.node.t_us  # noqa: E731 - the tlogs' clock
-        signing = link_signing(loaded, run_dir)
+        signing = link_signing(loaded, run_dir, vehicle_id)
         peer = autopilot_address(scn, vehicle_id)
         self.links = {"companion": FcLink(
             "companion", vehicle_id,

@@ -85,7 +85,7 @@ class AutopilotProcess(Node):
             (scn.mavlink.origin_lat_deg, scn.mavlink.origin_lon_deg, scn.mavlink.origin_alt_m))
         self.timing = LockstepTime(vehicle_id, self.dt_us, autopilot_clock_address(scn, vehicle_id),
                                    router_clock_address(scn)) if mode == "lockstep" \
-            else RealtimeTime(vehicle_id, self.dt_us)
+            else RealtimeTime(vehicle_id, self.dt_us, scn.run.vehicle_timeout_s)
         self.bus = VehicleLink(scn.endpoints.fleet, vehicle_id, router_endpoint(scn),
                                connect_timeout_s=CONNECT_S,
                                auth=node_auth(loaded, run_dir, f"vehicle-{vehicle_id}"))
@@ -331,11 +331,26 @@ class AutopilotProcess(Node):
         self.estimates.extend((k, nb, own, other) for nb, own, other in self.node.estimates)
         if k % self.hb_every == 0:
             self.port.send(self.heartbeat_packet())
+            self.say_router_news(k)
         if k % self.tel_every == 0:
             out = self.port.send if self.to_vehicle_gcs else self.port.report
             for name, idx in NAMED_VALUES:
                 out(codec.encode_named_float(meas.t_us, name, telemetry[idx]))
             out(codec.encode_named_float(meas.t_us, "bcasts", self.node.broadcasts))
+
+    def say_router_news(self, k: int) -> None:
+        """Real time: the router gone silent, or back, in this log and as a STATUSTEXT to
+        the vehicle (which forwards it to a ground station). Meanwhile the vehicle keeps
+        its failsafes and coordinates on its estimates (eq. 14): nothing else changes."""
+        news = self.timing.router_news()
+        if news is None:
+            return
+        t = k * self.dt_us * 1e-6
+        text = (f"router silent {self.timing.router_timeout_s:g} s: on estimates" if news == "silent"
+                else "router heard again")
+        print(f"autopilot {self.vid}: t = {t:g} s: {text}", flush=True)
+        self.port.send(self.port.codec.statustext("warning" if news == "silent" else "info",
+                                                  f"CPF {text}"))
 
     def ready(self, k: int) -> None:
         """Progress to the router (lockstep: READY on the clock; real time: on Zenoh);

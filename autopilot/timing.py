@@ -54,6 +54,9 @@ class LockstepTime:
     def last_seq(self) -> int:
         return 0
 
+    def router_news(self) -> None:
+        return None   # lockstep: a silent router stalls the tick (the watchdog says so)
+
     def ready(self, bus, k: int, arrived: int) -> None:
         """READY(k, gamma payloads put on tx so far, 1 + arrival tick or 0)."""
         mark = lockstep_clock.ClockMark(lockstep_clock.READY, self.vid, k, bus.sent - self.fences,
@@ -124,9 +127,14 @@ class LockstepTime:
 class RealtimeTime:
     kinds = (STATE, ACK, LOST, STOP, CLOCK, JOINED)
 
-    def __init__(self, vehicle_id: int, dt_us: int):
+    def __init__(self, vehicle_id: int, dt_us: int, router_timeout_s: float = 5.0):
         self.vid, self.dt_us = vehicle_id, dt_us
         self.mission = MissionClock(dt_us)
+        self.router_timeout_s = router_timeout_s
+
+    def router_news(self) -> str | None:
+        """"silent" / "back" when the router's CLOCKs stop or come again (comms/mission_time.py)."""
+        return self.mission.router_news(time.time(), self.router_timeout_s)
 
     def now_s(self, tick: int | None) -> None:
         return None   # hosts' clocks agree only to NTP's accuracy: no future-stamp check
@@ -143,8 +151,9 @@ class RealtimeTime:
         return self.mission.last_seq
 
     def ready(self, bus, k: int, arrived: int) -> None:
-        bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, 0.0, READY,
-                                     ack_seq=arrived)))
+        """READY(k), carrying the mission epoch (a restarted router takes it up)."""
+        bus.send(encode(GammaMessage(self.vid, k, k * self.dt_us * 1e-6, self.mission.epoch or 0.0,
+                                     READY, ack_seq=arrived)))
 
     def due_count(self, k: int, taken: int, available: int) -> int:
         return available   # everything received

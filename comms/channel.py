@@ -14,6 +14,7 @@ import heapq
 import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 
 @dataclass(slots=True)
@@ -148,10 +149,16 @@ def _canonical(r: LedgerRecord):
 
 
 class LedgerFile:
-    """``router.jsonl``: ledger records appended as JSON lines, flushed per batch."""
+    """``router.jsonl``: ledger records appended as JSON lines, flushed per batch. A
+    router started again in the same run directory appends to its predecessor's ledger
+    (a line the killed one left cut is closed first, so it stays one bad line)."""
 
     def __init__(self, path):
-        self._file = open(path, "w")
+        path = Path(path)
+        torn = path.is_file() and path.stat().st_size > 0 and _last_byte(path) != b"\n"
+        self._file = open(path, "a")
+        if torn:
+            self._file.write("\n")
 
     def write(self, records) -> None:
         for rec in records:
@@ -160,3 +167,9 @@ class LedgerFile:
 
     def close(self) -> None:
         self._file.close()
+
+
+def _last_byte(path: Path) -> bytes:
+    with open(path, "rb") as f:
+        f.seek(-1, 2)
+        return f.read(1)

@@ -131,6 +131,14 @@ class NamedValue(NamedTuple):
     time_boot_ms: int
 
 
+class Text(NamedTuple):
+    """STATUSTEXT from the companion (its ``severity`` a SEVERITY name, the nearest one
+    at or above what it sent), forwarded to a ground station."""
+
+    severity: str
+    text: str
+
+
 class StreamRequest(NamedTuple):
     names: tuple[str, ...]
     rate_hz: float              # 0: stop
@@ -142,7 +150,7 @@ def _text(raw: Any) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
-def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamRequest | None:
+def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamRequest | Text | None:
     """A typed request from a GCS or companion message; None for anything else."""
     kind = msg.get_type()
     if kind == "COMMAND_LONG":
@@ -180,6 +188,9 @@ def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamR
         return FtpRequest(payload[0] | payload[1] << 8, payload[3])
     if kind == "NAMED_VALUE_FLOAT":
         return NamedValue(_text(msg.name), msg.value, msg.time_boot_ms)
+    if kind == "STATUSTEXT":   # lower MAV_SEVERITY is graver; anything graver is critical
+        names = [n for n, v in sorted(SEVERITY.items(), key=lambda kv: kv[1]) if v <= msg.severity]
+        return Text(names[-1] if names else "critical", _text(msg.text))
     if kind == "REQUEST_DATA_STREAM":
         names = DATA_STREAMS.get(msg.req_stream_id, ())
         return StreamRequest(names, float(msg.req_message_rate) if msg.start_stop else 0.0)

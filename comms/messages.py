@@ -17,7 +17,9 @@ refused with reason ``version``.
   UDP, not here). RELEASE is reserved (schema v2 kept it): the router refuses it
   from vehicles and vehicles drop it. A real-time READY's ``ack_seq`` is 1 + the
   tick at which the sender's target reached the end of its path (0: not yet), so the
-  router can end a run until the path end (docs/design.md section 5);
+  router can end a run until the path end (docs/design.md section 5), and its ``gamma``
+  the mission epoch the sender keeps time by (UNIX s; 0: none yet), so that a router
+  started again picks the mission up;
 - LOST (router only): vehicle ``sender`` has been silent (real time);
 - STOP (router only, ``sender`` = ROUTER_ID = 0, never a vehicle's id): every target
   has reached the end of the path; the addressee stops after its tick (real time).
@@ -103,7 +105,7 @@ def decode(payload: bytes) -> GammaMessage:
         raise DecodeError("malformed", f"kind {kind}")
     if not (math.isfinite(t_send) and math.isfinite(gamma)):
         raise DecodeError("non_finite")
-    if t_send < 0.0 or (not 0.0 <= gamma <= MAX_EPOCH_S if kind == CLOCK
+    if t_send < 0.0 or (not 0.0 <= gamma <= MAX_EPOCH_S if kind in (CLOCK, READY)
                         else abs(gamma) > MAX_ABS_GAMMA):
         raise DecodeError("out_of_range", f"gamma={gamma}, t_send={t_send}")
     return GammaMessage(sender, seq, t_send, gamma, kind, ack_sender, ack_seq, dst)

@@ -54,6 +54,7 @@ class RouterCore:
         self.received: Counter[int] = Counter()    # payloads from each tx key, fences aside
         self.last_seq: dict[int, int] = {}          # the highest seq had from each vehicle
         self.hellos: list[int] = []                 # real time: HELLOs not yet answered
+        self.epochs: dict[int, tuple[float, int]] = {}   # real time: (epoch, tick) READY said
         self.delivered: Counter[int] = Counter()   # copies given to each rx key
         self.held: dict[int, tuple[int, int]] = {}  # vehicle -> READY (tick, count) ahead of its data
         self.fenced: set[int] = set()               # vehicles whose Zenoh fence is in
@@ -104,6 +105,8 @@ class RouterCore:
             return self._unhold(vehicle_id)
         if msg.kind == READY and msg.sender == vehicle_id:   # not counted: may be repeated
             if now_us is not None:
+                if msg.gamma > 0.0:   # the mission epoch it keeps time by (messages.py)
+                    self.epochs[vehicle_id] = (msg.gamma, msg.seq)
                 # progress no vehicle can have made yet (its clock started with ours,
                 # give or take the start-up) is a forgery or a bug: it cannot end the run
                 if msg.seq * self.dt_us > now_us + READY_AHEAD_US:

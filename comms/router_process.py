@@ -37,7 +37,8 @@ from runtime.node import Node
 from runtime.node_io import cpu_times
 from runtime.run_end import RunEnd
 
-LEDGER_TICKS = 1000          # router.jsonl grows by batches of about this many ticks
+LEDGER_TICKS = 1000          # router.jsonl grows by batches of about this many ticks ...
+LEDGER_FLUSH_S = 2.0         # ... or of what settled in this much wall time, if fewer
 REALTIME_LEDGER_LAG_S = 10.0  # real time: a copy may reach the router this late
 PROGRESS_S = 0.5   # progress.json at most this often (wall clock)
 # lockstep, a run until the path end: after the last READY, answer repeated READYs (a
@@ -81,6 +82,7 @@ class RouterProcess(Node):
         self.restarting: dict[int, int] = {}       # restarted vehicle -> its READY then
         self.ledger = LedgerFile(Path(run_dir) / "router.jsonl")   # streamed (take_settled)
         self.flushed_tick = 0
+        self.ledger_flushed = time.monotonic()
         self.lock = threading.Lock()   # the core and the ledger: main thread and Zenoh's
         self.lost_events: list[dict] = []
         self.last_progress = 0.0
@@ -229,8 +231,16 @@ class RouterProcess(Node):
                 self.rejoin(i, "restarted")
             self.mission.hello(i, wall)
         decided = self.mission.epoch is not None
+        if not decided and self.core.epochs:   # started again while the mission goes on
+            epoch = self.mission.adopt(self.core.epochs, wall, self.dt_us * 1e-6)
+            if epoch is not None:
+                self.t0 = time.monotonic() + (epoch - time.time())
+                self.lost_events.append({"vehicle": 0, "t_s": round(wall - epoch, 3),
+                                         "event": "router_restarted"})
+                print(f"router: taking up the mission under way at t = {wall - epoch:.1f} s "
+                      "(its epoch from the vehicles' READY)", flush=True)
         epoch = self.mission.decide(wall)
-        if epoch is not None and not decided:
+        if epoch is not None and not decided and not self.mission.adopted:
             self.t0 = time.monotonic() + (epoch - time.time())
             missing = self.mission.missing()
             print(f"router: mission time 0 at {time.strftime('%H:%M:%S', time.gmtime(epoch))}"
@@ -299,14 +309,20 @@ class RouterProcess(Node):
               f"after tick {last}", flush=True)
 
     def stream_ledger(self, lag_ticks: int) -> None:
-        """Every LEDGER_TICKS ticks, append to router.jsonl the records sent before the
-        tick every vehicle has reached (minus ``lag_ticks``: real time, where a copy can
-        reach the router after a later tick's READY); nothing sent earlier can still come."""
+        """Every LEDGER_TICKS ticks or LEDGER_FLUSH_S of wall time, append to router.jsonl
+        the records sent before the tick every vehicle has reached (minus ``lag_ticks``:
+        real time, where a copy can reach the router after a later tick's READY); nothing
+        sent earlier can still come. So a router that is killed loses only the last few
+        seconds of its ledger."""
         reached = min((self.core.ready.get(i, -1) for i in self.ids if i not in self.lost),
                       default=-1) - lag_ticks
-        if reached - self.flushed_tick >= LEDGER_TICKS:
+        if reached <= self.flushed_tick:
+            return
+        if reached - self.flushed_tick >= LEDGER_TICKS or \
+                time.monotonic() - self.ledger_flushed >= LEDGER_FLUSH_S:
             self.ledger.write(self.core.channel.take_settled(reached * self.dt_us * 1e-6))
             self.flushed_tick = reached
+            self.ledger_flushed = time.monotonic()
 
     def report_progress(self) -> None:
         """``<run_dir>/progress.json`` about twice a wall second, for the harness's progress
@@ -360,7 +376,9 @@ class RouterProcess(Node):
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
                      mission={"epoch_unix_s": self.mission.epoch,
-                              "started_without": self.mission.missing()},
+                              "taken_up_from_the_vehicles": self.mission.adopted,
+                              "started_without": [] if self.mission.adopted
+                              else self.mission.missing()},
                      clock=self.clock.stats() if self.clock is not None else {},
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)

@@ -12,6 +12,8 @@ NonNeg = Annotated[float, Field(ge=0)]
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 PosPair = Annotated[list[Pos], Field(min_length=2, max_length=2)]
 Edge = Annotated[list[int], Field(min_length=2, max_length=2)]
+# an address a socket binds or sends to: an IPv4 / IPv6 literal or a host name
+Host = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.:-]{1,253}$")]
 
 
 class Section(BaseModel):

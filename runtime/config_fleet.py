@@ -10,7 +10,7 @@ from pydantic import Field, model_validator
 
 from autopilot.core.path_shapes import shape, waypoint_corners
 from autopilot.core.paths import CompositePath
-from runtime.config_base import Edge, Pair, Pos, Section
+from runtime.config_base import Edge, Host, Pair, Pos, Section
 from runtime.config_params import VehicleId
 
 
@@ -78,6 +78,11 @@ class VehicleCfg(Section):
     # time, lockstep-capable); "ardupilot" = a stock ArduPilot Rover boat (real time only;
     # in SIL the plant presents that face)
     profile: Literal["sil", "ardupilot"] = "sil"
+    # this vehicle's addresses where they are not [endpoints]' (a deployment whose boats
+    # differ: its flight controller at plant_host, its companion computer, which the
+    # router's lockstep marks reach, at autopilot_host); "" = [endpoints]'
+    plant_host: Host | Literal[""] = ""
+    autopilot_host: Host | Literal[""] = ""
 
 
 class TopologyCfg(Section):

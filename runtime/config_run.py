@@ -6,7 +6,7 @@ from typing import Annotated
 
 from pydantic import Field, field_validator, model_validator
 
-from runtime.config_base import Section
+from runtime.config_base import Host, Section
 from runtime.files import name_problem, shown
 
 
@@ -72,9 +72,10 @@ class EndpointsCfg(Section):
 
     fleet: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")] = "fleet"  # key prefix cpf/<fleet>
     base_port: Annotated[int, Field(ge=1024, le=62000)] = 17000
-    router_host: str = "127.0.0.1"
-    plant_host: str = "127.0.0.1"
-    autopilot_host: str = "127.0.0.1"
+    router_host: Host = "127.0.0.1"
+    # every vehicle's, unless its [[vehicles]] entry says otherwise (plant_host, autopilot_host)
+    plant_host: Host = "127.0.0.1"
+    autopilot_host: Host = "127.0.0.1"
     # a ground station's MAVLink endpoint, "udp:HOST:PORT" (or "HOST:PORT"): every vehicle
     # sends its telemetry there and listens for the GCS's replies on the socket it sends from
     gcs: Annotated[str, Field(pattern=r"^$|^(udp:)?[A-Za-z0-9_.-]+:[0-9]{1,5}$")] = ""

@@ -196,3 +196,26 @@ def test_non_finite_values_rejected(item):
 def test_vehicle_model_directory_is_config_error(tmp_path):
     with pytest.raises(ConfigError):
         load_scenario(MAIN, [f'vehicles.0.model="{tmp_path}"'])
+
+
+def test_a_vehicle_may_have_its_own_hosts_and_the_rest_keep_the_fleets(tmp_path):
+    """One file for every host: boat 2's flight controller and companion computer are
+    elsewhere; the others' addresses come from [endpoints]."""
+    from runtime.endpoints import autopilot_address, autopilot_clock_address, plant_address
+    scn = load_scenario(scenario(tmp_path, "[endpoints]\nplant_host = '127.0.0.1'\nbase_port = 20000"),
+                        ["vehicles.1.plant_host=10.77.0.12", "vehicles.1.autopilot_host=boat-2.local"]
+                        ).scenario
+    assert plant_address(scn, 2) == ("10.77.0.12", 20020)
+    assert autopilot_address(scn, 2) == ("boat-2.local", 20021)
+    assert autopilot_clock_address(scn, 2) == ("boat-2.local", 20022)
+    assert plant_address(scn, 1) == ("127.0.0.1", 20010)
+    assert autopilot_address(scn, 3) == ("127.0.0.1", 20031)
+
+
+@pytest.mark.parametrize("item", ["vehicles.0.plant_host=10.0.0.1; rm -rf /",
+                                  "vehicles.0.autopilot_host=a b", "endpoints.router_host=",
+                                  "endpoints.plant_host=" + "a" * 300, "vehicles.0.plant_host=1"])
+def test_a_hostile_host_is_refused_at_load_naming_the_key(tmp_path, item):
+    key = item.split("=")[0].replace("vehicles.0.", "vehicles[0].")
+    msg = error(scenario(tmp_path), [item])
+    assert key in msg or key.split(".")[-1] in msg

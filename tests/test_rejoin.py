@@ -1,9 +1,11 @@
-"""Real time, nodes started by hand as in the field: one mission time for the fleet, and
-an autopilot killed mid-run and started again takes its vehicle back and rejoins.
+"""Real time, nodes started by hand as in the field: one mission time for the fleet, an
+autopilot killed mid-run and started again takes its vehicle back and rejoins, and a
+router killed and started again takes the mission up.
 
-One run (about 45 s of wall time): autopilot 3 comes up 3 s after the others (the router
-waits for it: tick 0 is one instant for all), autopilot 2 is SIGKILLed at mission time
-~8 s and started again ~4 s later.
+Two runs of about 40 s of wall time each: (1) autopilot 3 comes up 3 s after the others
+(the router waits for it: tick 0 is one instant for all), autopilot 2 is SIGKILLed at
+mission time ~8 s and started again ~4 s later; (2) the router is SIGKILLed at ~8 s and
+started again ~4 s later.
 """
 from __future__ import annotations
 
@@ -37,19 +39,43 @@ def _epoch(run_dir: Path, timeout_s: float = 60.0) -> float:
     raise AssertionError(f"no mission start in {timeout_s} s: {log.read_text() if log.exists() else ''}")
 
 
+class Fleet:
+    """Standalone nodes of one real-time run in ``run_dir``, each logging to <name>.log."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = run_dir
+        base = free_port_base([1, 2, 3])
+        self.common = ["--scenario", str(SCENARIO), "--run-dir", str(run_dir), "--mode",
+                       "realtime", "--set", f"endpoints.base_port={base}",
+                       "--set", f"run.duration_s={DURATION_S}", "--set", "run.vehicle_timeout_s=3"]
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, *argv: str) -> None:
+        with open(self.run_dir / f"{name}.log", "w") as log:
+            self.procs[name] = subprocess.Popen([sys.executable, "-m", "cpf.cli", *argv,
+                                                 *self.common], cwd=ROOT, stdout=log,
+                                                stderr=subprocess.STDOUT)
+
+    def kill(self, name: str) -> int:
+        proc = self.procs.pop(name)
+        proc.send_signal(signal.SIGKILL)
+        return proc.wait(timeout=10)
+
+    def wait(self) -> dict[str, int]:
+        return {name: p.wait(timeout=DURATION_S + 60) for name, p in self.procs.items()}
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+
+
 @pytest.fixture(scope="module")
 def rejoin_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("rejoin")
-    base = free_port_base([1, 2, 3])
-    common = ["--scenario", str(SCENARIO), "--run-dir", str(run_dir), "--mode", "realtime",
-              "--set", f"endpoints.base_port={base}", "--set", f"run.duration_s={DURATION_S}",
-              "--set", "run.vehicle_timeout_s=3"]
-    procs: dict[str, subprocess.Popen] = {}
-
-    def start(name: str, *argv: str) -> None:
-        log = open(run_dir / f"{name}.log", "w")
-        procs[name] = subprocess.Popen([sys.executable, "-m", "cpf.cli", *argv, *common],
-                                       cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    fleet = Fleet(run_dir)
+    start = fleet.start
     try:
         start("router", "router")
         for i in (1, 2, 3):
@@ -60,17 +86,32 @@ def rejoin_run(tmp_path_factory):
         start("autopilot-3", "autopilot", "--vehicle", "3")    # late: the fleet waits for it
         t_start = _epoch(run_dir)
         time.sleep(max(0.0, t_start + 8.0 - time.time()))
-        procs["autopilot-2"].send_signal(signal.SIGKILL)
-        procs["autopilot-2"].wait(timeout=10)
-        killed = procs.pop("autopilot-2")
+        assert fleet.kill("autopilot-2") == -signal.SIGKILL
         time.sleep(4.0)
         start("autopilot-2b", "autopilot", "--vehicle", "2")
-        codes = {name: p.wait(timeout=DURATION_S + 60) for name, p in procs.items()}
+        codes = fleet.wait()
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-    assert killed.returncode == -signal.SIGKILL
+        fleet.stop()
+    return run_dir, codes
+
+
+@pytest.fixture(scope="module")
+def router_restart_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("router-restart")
+    fleet = Fleet(run_dir)
+    try:
+        fleet.start("router", "router")
+        for i in (1, 2, 3):
+            fleet.start(f"plant-{i}", "plant", "--vehicle", str(i))
+            fleet.start(f"autopilot-{i}", "autopilot", "--vehicle", str(i))
+        t_start = _epoch(run_dir)
+        time.sleep(max(0.0, t_start + 8.0 - time.time()))
+        assert fleet.kill("router") == -signal.SIGKILL
+        time.sleep(4.0)
+        fleet.start("router-b", "router")
+        codes = fleet.wait()
+    finally:
+        fleet.stop()
     return run_dir, codes
 
 
@@ -136,3 +177,29 @@ def test_a_restarted_autopilot_takes_its_vehicle_back_and_rejoins(rejoin_run):
         stats = json.loads((run_dir / "raw" / f"autopilot-{i}.json").read_text())
         assert "duplicate" not in stats["inbox_dropped"], stats["inbox_dropped"]
         assert "gamma_jump" not in stats["inbox_dropped"], stats["inbox_dropped"]
+
+
+def test_a_router_started_again_takes_the_mission_up(router_restart_run):
+    """The boats notice the silence (log and STATUSTEXT to the vehicle, which a GCS gets),
+    go on on their estimates, reconnect to the new router, which takes up the mission
+    time from their READYs; the run ends at its planned tick."""
+    run_dir, codes = router_restart_run
+    logs = {n: (run_dir / f"{n}.log").read_text() for n in codes}
+    assert codes == {n: 0 for n in codes}, logs
+    assert "taking up the mission under way" in logs["router-b"]
+    router = json.loads((run_dir / "raw" / "router.json").read_text())
+    assert router["end"]["reason"] == "duration" and router["end"]["last_tick"] == 299
+    assert router["mission"]["taken_up_from_the_vehicles"] is True
+    for i in (1, 2, 3):
+        assert "router silent" in logs[f"autopilot-{i}"] and "router heard again" in logs[f"autopilot-{i}"]
+        stats = json.loads((run_dir / "raw" / f"autopilot-{i}.json").read_text())
+        (start, end), = stats["clock"]["mission"]["router_silences_s"]
+        assert 6.0 < start < 10.0 and start + 3.0 < end < start + 10.0, (start, end)
+        rows = _rows(run_dir, f"autopilot-{i}")
+        assert rows[-1, 0] == 299 and np.all(np.diff(rows[:, 0]) >= 1)   # it kept ticking
+    from pymavlink import mavutil
+    tlog = mavutil.mavlink_connection(str(run_dir / "mavlink" / "fc-1.tlog"))
+    texts = []
+    while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
+        texts.append(m.text)
+    assert any("CPF router silent" in t for t in texts) and "CPF router heard again" in texts

@@ -11,7 +11,9 @@ Every refusal is counted by kind and reason (``refusals``, metrics.json ``refusa
 ``params`` (a PARAM_SET refused: ``set_<reason>`` of sil/vehicle/firmware/params.py;
 a PARAM_REQUEST_READ of an unknown one: ``read_unknown``), ``mission`` (a MISSION_ACK
 other than ACCEPTED, by its result), ``ftp`` (MAVLink FTP, not served: ``not_served``)
-and ``named_values`` (a companion NAMED_VALUE_FLOAT not kept for the GCS).
+``named_values`` (a companion NAMED_VALUE_FLOAT not kept for the GCS) and ``texts``
+(a companion STATUSTEXT over TEXTS_PER_S, not forwarded: ``rate``). The companion's
+STATUSTEXTs go on to a ground station (as ArduPilot routes them).
 
 Links are named: "companion" (the CPF autopilot) and "gcs" (a ground station).
 """
@@ -25,7 +27,7 @@ from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME
                                    CMD_SET_MESSAGE_INTERVAL, CMD_SHUTDOWN, MISSION_FRAMES,
                                    MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
                                    MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
-                                   Command, FtpRequest, MissionRequest, NamedValue, ParamRequest,
+                                   Command, FtpRequest, MissionRequest, NamedValue, ParamRequest, Text,
                                    StreamRequest, VehicleCodec)
 from sil.vehicle.firmware.mission import MissionStore
 from sil.vehicle.firmware.state import Mode
@@ -39,7 +41,8 @@ _COMMAND_NAMES = {   # a refused command's reason: <name>_<result>
     CMD_SHUTDOWN: "shutdown", CMD_SET_MESSAGE_INTERVAL: "message_interval",
     CMD_REQUEST_MESSAGE: "request_message", CMD_REQUEST_CAPABILITIES: "request_message",
     CMD_GET_HOME_POSITION: "request_message"}
-REFUSAL_KINDS = ("commands", "params", "mission", "ftp", "named_values")
+REFUSAL_KINDS = ("commands", "params", "mission", "ftp", "named_values", "texts")
+TEXTS_PER_S = 5    # companion STATUSTEXTs forwarded to a GCS, at most, per second
 
 
 class VehicleServer:
@@ -58,6 +61,7 @@ class VehicleServer:
         self.requested: dict[str, list[str]] = {name: [] for name in codecs}  # one-shot messages
         self._announced = 0
         self.named_values: dict = {}   # the companion's newest NAMED_VALUE_FLOAT per name
+        self.text_window = [-1.0, 0]   # companion texts: (start [s], count) of this second
         self.refused_commands = 0           # the sum of refusals["commands"]
         self.refusals: dict[str, Counter[str]] = {kind: Counter() for kind in REFUSAL_KINDS}
         # sim time [s] of an accepted MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 2): the
@@ -98,9 +102,23 @@ class VehicleServer:
         elif isinstance(request, NamedValue):
             if link == "companion" and "gcs" in self.codecs:   # kept only for a GCS
                 self._named_value(request)
+        elif isinstance(request, Text):   # the companion's news, for a person watching
+            if link == "companion" and "gcs" in self.codecs:
+                self._forward_text(request, t_s)
         elif isinstance(request, StreamRequest):
             for name in request.names:
                 self.rates[link].set_rate(name, min(request.rate_hz, MAX_RATE_HZ))
+
+    def _forward_text(self, text: Text, t_s: float) -> None:
+        """At most TEXTS_PER_S a second of sim time go on to the GCS (a companion cannot
+        flood it); the rest are counted."""
+        if t_s - self.text_window[0] >= 1.0:
+            self.text_window = [t_s, 0]
+        if self.text_window[1] >= TEXTS_PER_S:
+            self.refusals["texts"]["rate"] += 1
+            return
+        self.text_window[1] += 1
+        self.say("gcs", text.severity, text.text)
 
     def _named_value(self, value: NamedValue) -> None:
         if not math.isfinite(value.value):

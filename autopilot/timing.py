@@ -12,9 +12,9 @@ Real time (``RealtimeTime``): each measurement of the plant's fixed-rate loop dr
 tick; progress goes to the router as READY messages on Zenoh. Tick 0 is the mission
 epoch the router announces (CLOCK messages, comms/mission_time.py), the same instant on
 every host, so a measurement may carry at most the mission's tick now (and the slack of
-autopilot/plausibility.py). Gamma stamps are not checked against this vehicle's clock
-(the hosts' clocks agree only as well as NTP keeps them). The router ends a run until
-the path end with a STOP message.
+autopilot/plausibility.py), and a gamma message at most a stamp of the mission time now
+plus the inbox filter's margin (2 s: far more than the hosts' clocks disagree by under
+NTP). The router ends a run until the path end with a STOP message.
 """
 from __future__ import annotations
 
@@ -136,8 +136,12 @@ class RealtimeTime:
         """"silent" / "back" when the router's CLOCKs stop or come again (comms/mission_time.py)."""
         return self.mission.router_news(time.time(), self.router_timeout_s)
 
-    def now_s(self, tick: int | None) -> None:
-        return None   # hosts' clocks agree only to NTP's accuracy: no future-stamp check
+    def now_s(self, tick: int | None) -> float | None:
+        """The mission time now, for the inbox filter's future-stamp check (a forged
+        message stamped ahead, to lock the genuine sender's later ones out, is dropped);
+        None before the epoch is known."""
+        epoch = self.mission.epoch
+        return None if epoch is None else time.time() - epoch
 
     def max_tick(self, intake) -> int | None:
         """The mission's tick now and the slack; None before the epoch is known (no

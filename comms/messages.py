@@ -123,7 +123,8 @@ class InboxFilter:
     Reasons: the DecodeError reasons, ``unknown_sender``, ``own_message``,
     ``stop_not_from_router`` / ``clock_not_from_router`` (a STOP / CLOCK whose sender
     is not the router or that is addressed to another vehicle), ``future_stamp`` (t_send beyond the receiver's clock ``now_s`` + FUTURE_MARGIN_S;
-    checked only where clocks are shared: lockstep and in-process), ``seq_jump``
+    checked where there is a clock to check against: lockstep and in-process, and in
+    real time the mission time, comms/mission_time.py), ``seq_jump``
     (further ahead of the sender's last accepted sequence number than lost messages
     explain), ``gamma_jump`` (a STATE gamma further from the sender's last accepted one,
     or from its known gamma(0), than max_gamma_rate allows), ``duplicate`` (same or

@@ -42,6 +42,7 @@ def node_command(args) -> int:
             return 2
         check_secret_files(loaded, args.command, getattr(args, "vehicle", None))
         run_dir.mkdir(parents=True, exist_ok=True)
+        write_resolved_scenario(loaded, run_dir)
         profile_dir = os.environ.get("CPF_PROFILE_DIR")  # developer aid: cProfile each node
         if not profile_dir:
             return _run_node(args, loaded, run_dir)
@@ -60,6 +61,28 @@ def node_command(args) -> int:
     except (Stalled, OSError, RuntimeError) as exc:  # a peer gone, a port taken, no router
         print(f"cpf {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def write_resolved_scenario(loaded, run_dir: Path) -> None:
+    """``<run_dir>/scenario.resolved.toml``, what ``cpf collect`` reads the run from,
+    only if absent (``cpf run`` wrote it already; a restarted node, or another node of
+    this run directory, may have): made whole under another name, then linked in."""
+    import tomli_w
+    target = Path(run_dir) / "scenario.resolved.toml"
+    if target.exists():
+        return
+    tmp = target.with_name(f".scenario.resolved.toml.{os.getpid()}")
+    try:
+        tmp.write_bytes(tomli_w.dumps(loaded.resolved_dict()).encode())
+        try:
+            os.link(tmp, target)   # fails if another node was first: its file stays
+        except FileExistsError:
+            pass
+        except OSError:            # a file system without hard links
+            if not target.exists():
+                os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def check_secret_files(loaded, role: str | None = None, vehicle: int | None = None) -> None:

@@ -128,14 +128,38 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
     add_sweep_parser(sub)
     col = sub.add_parser(
-        "collect", help="finish the run directory of a lockstep/real-time run whose cpf run was killed",
-        description="A lockstep or real-time run whose 'cpf run' was killed (SIGKILL) leaves its "
-                    "processes' rows in RUN_DIR/raw/ (they stop with it and write what they "
-                    "recorded) and metrics.json saying 'running'. This merges them as 'cpf run' "
-                    "would have: timeseries.csv, estimates.csv and metrics.json with status "
-                    "'failed: cpf run was killed ...'. Anything else (a finished run, one still "
-                    "running, an in-process run) is refused with exit 2.")
-    col.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the run directory (--out)")
+        "collect", help="merge a field run's node directories (or finish a killed cpf run's)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Two modes.\n\n"
+                    "cpf collect PATH [PATH ...] [--scenario S.toml] [--out DIR]: a field run,\n"
+                    "whose nodes were started by hand (cpf router | plant | autopilot --run-dir D),\n"
+                    "each on its host. PATHs are the node directories, copied together from the\n"
+                    "hosts, or one directory holding them (one level down). It names the nodes it\n"
+                    "finds per directory and merges them into a new run directory (default\n"
+                    "runs/<name>-collected; an existing one is never overwritten): metrics.json,\n"
+                    "timeseries.csv, estimates.csv, router.jsonl, the tlogs and plots, as cpf run\n"
+                    "makes them, and metrics.json 'sources' (directories, nodes, missing ones).\n"
+                    "The scenario is --scenario, or the scenario.resolved.toml the nodes wrote.\n"
+                    "A missing or dead node, a restart's gap, a killed router: merged as far as\n"
+                    "the rows go, named in 'status' (partial: ...) and printed; a vehicle without\n"
+                    "plant truth (a real boat) is placed where its tlog says it reported it was\n"
+                    "('position_source'). The inputs are only read; a refusal (exit 2: a bad or\n"
+                    "foreign file, two runs mixed) writes nothing.\n\n"
+                    "cpf collect RUN_DIR: a lockstep or real-time run whose 'cpf run' was killed\n"
+                    "(SIGKILL) leaves its processes' rows in RUN_DIR/raw/ and metrics.json saying\n"
+                    "'running'. This merges them in place as 'cpf run' would have: timeseries.csv,\n"
+                    "estimates.csv and metrics.json with status 'failed: cpf run was killed ...'.\n"
+                    "Anything else (a finished run, one still running, an in-process run) is\n"
+                    "refused with exit 2.")
+    col.add_argument("paths", type=Path, nargs="+", metavar="PATH",
+                     help="node directories of a field run, or one directory holding them; "
+                          "or the RUN_DIR (--out) of a killed cpf run")
+    col.add_argument("--scenario", type=Path, default=None,
+                     help="the field run's scenario (default: the scenario.resolved.toml its "
+                          "nodes wrote)")
+    col.add_argument("--out", type=Path, default=None,
+                     help="the run directory to make (default runs/<name>-collected)")
+    col.add_argument("--no-plots", action="store_true", help="skip the figures")
     ov = sub.add_parser(
         "overlay", help="overlay finished runs on one figure (the paper's Figs. 3-4)",
         description="Draw two or more completed run directories on one figure, as the paper's\n"

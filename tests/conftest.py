@@ -93,6 +93,7 @@ FILES = {
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
     "test_station_keeping.py": UNIT,
+    "test_collect_inputs.py": UNIT,       # cpf collect of node directories made in process
     # mostly in process; the tests below that start a process are listed in TESTS
     "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,
     "test_plots.py": UNIT, "test_run_recording.py": UNIT, "test_sweep.py": UNIT,
@@ -104,6 +105,7 @@ FILES = {
     "test_ardupilot_profile.py": MULTI,   # realtime runs of stock-boat faces, a GCS
     "test_mavproxy.py": MULTI,            # MAVProxy against a realtime run
     "test_multiprocess.py": MULTI,        # lockstep/realtime runs, standalone nodes
+    "test_collect_field.py": MULTI,       # standalone nodes in lockstep, then cpf collect
     "test_hostile_measurements.py": MULTI,  # in-process and lockstep runs with forged samples
     "test_stop_any_instant.py": MULTI,    # nodes and cpf run stopped during their start-up
     "test_spawn.py": MULTI,               # forked node processes

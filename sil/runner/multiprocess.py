@@ -134,6 +134,14 @@ def _collect(run_dir: Path, mode: str, ids, dt_us: int, status: str, rec,
     stats = merge_rows(run_dir, ids, dt_us, rec)
     if status == "completed":
         status = stopped_short(stats, n_ticks, dt_us) or status
+    return node_result(mode, ids, dt_us, status, rec, stats, router)
+
+
+def node_result(mode: str, ids, dt_us: int, status: str, rec, stats: dict,
+                router: dict) -> SimResult:
+    """The SimResult of rows merged into ``rec``, from the nodes' statistics (``stats``
+    by node name, ``router`` the router's): counters, loops, CPU, vehicle records."""
+    end = router.get("end")
     loops = [stats[f"{role}-{i}"]["loop"] or {} for role in ("plant", "autopilot") for i in ids]
     walls = [stats[f"autopilot-{i}"]["loop_wall_s"] for i in ids]
     extra = {

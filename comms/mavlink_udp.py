@@ -47,6 +47,16 @@ class PortInUseError(OSError):
     """A UDP port is already bound by another socket (we never share ports)."""
 
 
+def _fresh(path: str) -> str:
+    """``path``, or the first ``<stem>.<n><suffix>`` not taken if it is."""
+    stem, suffix = os.path.splitext(path)
+    n = 0
+    while os.path.exists(path):
+        n += 1
+        path = f"{stem}.{n}{suffix}"
+    return path
+
+
 class TlogWriter:
     """Append-only .tlog file. ``write(t_us, packet)`` stores ``epoch_us + t_us``.
 
@@ -56,11 +66,13 @@ class TlogWriter:
     Buffered; ``flush()`` pushes to the OS, ``close()`` flushes and closes, after
     which the data is in the kernel and survives SIGTERM / SIGKILL of the process.
     Write one MAVLink packet per record (a datagram holding several packets would
-    be misread as packet + garbage timestamp by the tools).
+    be misread as packet + garbage timestamp by the tools). A file already there (a node
+    started again in the same run directory) is kept: this one is ``<name>.1.tlog``,
+    ``<name>.2.tlog``, ... (``path`` says which).
     """
 
     def __init__(self, path: str | os.PathLike[str], epoch_us: int = 0):
-        self.path = os.fspath(path)
+        self.path = _fresh(os.fspath(path))
         self.epoch_us = int(epoch_us)
         self.records = 0
         self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()

@@ -203,3 +203,24 @@ def test_a_router_started_again_takes_the_mission_up(router_restart_run):
     while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
         texts.append(m.text)
     assert any("CPF router silent" in t for t in texts) and "CPF router heard again" in texts
+
+
+def test_the_restarted_vehicle_is_continuous_in_the_collected_run(rejoin_run, tmp_path):
+    """cpf collect of the run directory: vehicle 2's rows go on after the gap its restart
+    left, and the gap is named (not filled)."""
+    import csv
+
+    from cpf.cli import main
+    run_dir, _ = rejoin_run
+    out = tmp_path / "collected"
+    assert main(["collect", str(run_dir), "--scenario", str(SCENARIO), "--out", str(out),
+                 "--no-plots"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"].startswith("partial") and "autopilot-2" in metrics["status"]
+    with open(out / "timeseries.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["vehicle"] == "2"]
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert t[0] < 1.0 and t[-1] > DURATION_S - 0.5      # from the start to the end
+    gaps = np.diff(t)
+    assert 3.0 < gaps.max() < 8.0                        # the restart's gap, once
+    assert (gaps[gaps < 3.0] < 0.25).all()

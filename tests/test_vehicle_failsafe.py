@@ -60,11 +60,11 @@ def test_killed_autopilot_leaves_its_vehicle_in_hold(tmp_path):
                                            stderr=subprocess.PIPE, text=True) for r in roles}
     try:
         deadline = time.monotonic() + 60
-        while not (tmp_path / "mavlink" / "fc-2.tlog").exists() or \
-                (tmp_path / "mavlink" / "fc-2.tlog").stat().st_size < 20000:
+        rows = tmp_path / "raw" / "plant-2.f64"   # ground truth, 7 floats a tick, flushed every 2 s
+        while not rows.exists() or rows.stat().st_size < 20 * 7 * 8:   # 2 s of the mission
             assert time.monotonic() < deadline, "vehicle 2 never started"
             time.sleep(0.1)
-        time.sleep(2.0)
+        time.sleep(1.0)
         procs["autopilot --vehicle 2"].kill()
         procs["plant --vehicle 2"].communicate(timeout=60)
         assert procs["plant --vehicle 2"].returncode == 0

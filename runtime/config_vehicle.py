@@ -101,3 +101,7 @@ class ArdupilotCfg(Section):
     bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
     face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
     face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0
+    # the mode each boat is put in at the end of a run (path end or duration), the operator
+    # told: HOLD (stops and stays armed), LOITER, RTL or SMART_RTL (where the firmware has
+    # them: refused, HOLD), or "GUIDED": left as it is (Rover stops 3 s after the last target)
+    end_mode: Literal["HOLD", "LOITER", "RTL", "SMART_RTL", "GUIDED"] = "HOLD"

@@ -49,6 +49,7 @@ def test_stock_boats_follow_the_mission_as_well_as_our_plant(tmp_path):
         assert "Arm: System not initialised" in log and "Flight mode change failed" in log
         assert "ArduPilot boat armed, GUIDED" in log
         assert "WP_SPEED" not in log        # Rover's 2 m/s covers the outer lane's 1.67 m/s
+        assert "mission ended: HOLD" in log  # [ardupilot] end_mode: the operator takes over
 
 
 def _pids(partial) -> dict:
@@ -70,7 +71,7 @@ def test_operator_handover_and_stale_state(tmp_path):
          "--duration", "35", "--out", str(out), "--quiet", "--no-plots",
          "--port-base", str(free_port_base([1, 2, 3])),
          "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.port}", *STOCK,
-         "--set", "ardupilot.face_wp_speed_mps=1.5"],
+         "--set", "ardupilot.face_wp_speed_mps=1.5", "--set", "ardupilot.end_mode=LOITER"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         pids = _pids(out)
@@ -103,4 +104,6 @@ def test_operator_handover_and_stale_state(tmp_path):
     assert log3.rindex("stopped commanding") < log3.rindex("commanding again")
     log1 = (out / "logs" / "autopilot-1.log").read_text()
     assert log1.count("stopped commanding") == 0
+    # the end mode asked for is not in the SIL face's firmware: refused, then HOLD
+    assert "end mode LOITER refused" in log1 and "mission ended: HOLD" in log1
     assert "warning: WP_SPEED = 1.5 m/s caps the speed; the outer lane needs 1.67 m/s" in log1

@@ -39,11 +39,13 @@ import math
 import time
 from typing import NamedTuple
 
+from autopilot import companion
 from autopilot.core.observer import surge_from_ground_velocity
 from autopilot.plausibility import MAX_RANGE_M, MAX_SPEED_MPS, MAX_YAW_RATE_RPS
 from comms.mavlink_codec import PLANT_COMPONENT, local_from_global
-from comms.mavlink_vehicle import CUSTOM_MODES, MODE_FLAG_ARMED, STREAM_NUMBERS
+from comms.mavlink_vehicle import CMD_DO_SET_MODE, CUSTOM_MODES, MODE_FLAG_ARMED, STREAM_NUMBERS
 from runtime.clock import FixedRateLoop
+from runtime.node_io import Stalled
 from runtime.signals import Measurement
 
 GUIDED_MODE = CUSTOM_MODES["surface_boat"]["GUIDED"]          # Rover: 15
@@ -175,8 +177,14 @@ def run_stock(proc) -> dict:
             if k % proc.hb_every == 0:
                 port.send(proc.heartbeat_packet())
         loop.wait()
+    proc.side.end_mission(proc)
     return dict(loop.stats(), wall_s=time.monotonic() - loop.t0, pauses=pauses,
                 state_rejected=proc.stock.rejected)
+
+
+# ArduPilot Rover's custom modes a run may end in (Rover's mode numbers)
+END_MODES = {"HOLD": 4, "LOITER": 5, "RTL": 11, "SMART_RTL": 12}
+END_S = 5.0     # the end mode's COMMAND_ACK must come within this (re-sent on silence)
 
 
 class ArdupilotSide:
@@ -204,3 +212,28 @@ class ArdupilotSide:
 
     def run_realtime(self, proc) -> dict:
         return run_stock(proc)
+
+    def end_mission(self, proc) -> None:
+        """The end of a run: the boat in ``[ardupilot] end_mode`` (HOLD unless the
+        scenario says otherwise; a mode the firmware refuses falls back to HOLD), the
+        operator told (STATUSTEXT, this log). It stays armed: the operator takes over."""
+        mode = self.cfg.end_mode
+        if mode == "GUIDED":
+            self.say(proc, "info", "mission ended: left in GUIDED (it stops 3 s after the last target)")
+            return
+        proc.port.receiver.keep = proc.port.receiver.keep | companion.KEEP   # acks and texts
+        for name in dict.fromkeys((mode, "HOLD")):
+            try:
+                companion.BringUp(proc, proc.port.codec, END_S).command(
+                    f"end mode {name}", CMD_DO_SET_MODE, 1.0, float(END_MODES[name]))
+            except Stalled as exc:   # refused (not in this firmware) or no answer
+                print(f"autopilot {proc.vid}: {exc}", flush=True)
+                continue
+            self.say(proc, "info", f"mission ended: {name}")
+            return
+        self.say(proc, "warning", "mission ended: no end mode accepted, still GUIDED")
+
+    @staticmethod
+    def say(proc, severity: str, text: str) -> None:
+        print(f"autopilot {proc.vid}: {text}", flush=True)
+        proc.port.send(proc.port.codec.statustext(severity, f"CPF {text}"))

@@ -57,6 +57,7 @@ from sil.vehicle.telemetry import TelemetryMaker
 RESEND_S = 0.05   # re-send the last measurement after this much silence (lockstep)
 GCS_POLL_S = 0.01  # lockstep: look at the ground-station link this often (wall clock)
 FORWARD_S = 0.5    # companion NAMED_VALUE_FLOATs forwarded to the GCS at most this often
+LINGER_S, LINGER_MAX_S = 1.0, 15.0   # a stock face after the run: until its companion is quiet
 
 
 class PlantProcess(Node):
@@ -322,10 +323,25 @@ class PlantProcess(Node):
 
     def finish_realtime(self) -> None:
         """A run until the path end that reached its cap: time stops, the links are
-        served until the autopilot's shutdown (at most the stall time)."""
+        served until the autopilot's shutdown (at most the stall time). A stock face
+        (a Rover, which does not end with the run) serves its links until its companion
+        has been quiet LINGER_S (at most LINGER_MAX_S): the autopilot puts it in its end
+        mode then (autopilot/profiles/ardupilot.py ``end_mission``)."""
         if self.until_path_end and not self.shut_down():
             self.wait("shutdown from the autopilot", self.shut_down, self._serve_idle)
+        elif self.face.codec_stock:
+            self.linger()
         self.say_shutdown()
+
+    def linger(self) -> None:
+        end, quiet = time.monotonic() + LINGER_MAX_S, time.monotonic() + LINGER_S
+        link = self.links["companion"]
+        while time.monotonic() < min(end, quiet):
+            self.poll_gcs(throttled=True)
+            before = link.frames
+            self.serve(link, 0.05)
+            if link.frames != before:
+                quiet = time.monotonic() + LINGER_S
 
     def _serve_idle(self) -> bool:
         self.poll_gcs(throttled=True)

@@ -2,16 +2,20 @@
 wait for the vehicle's HEARTBEAT, upload the vehicle's lane as its mission (so a
 ground station's map draws every path), arm (MAV_CMD_COMPONENT_ARM_DISARM) and ask
 for GUIDED (MAV_CMD_DO_SET_MODE), each confirmed by the vehicle's answer and sent
-again on silence. A refusal is reported with the vehicle's STATUSTEXT reason; no
-answer within the time limit is an error naming the step.
+again on silence. A refusal is reported with the vehicle's STATUSTEXT reason: the text
+that belongs to it (``reason``: sent since the refused attempt, by content the
+command's (an arming check's "Arm"/"PreArm", a mode's "mode"), else the gravest
+newest), long ones whole (comms/statustext.py); no answer within the time limit is an
+error naming the step.
 """
 from __future__ import annotations
 
 import time
 
 from comms.mavlink_codec import PLANT_COMPONENT
+from comms.statustext import TextAssembler
 from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_SET_MESSAGE_INTERVAL,
-                                   MODE_FLAG_CUSTOM, RESULTS, global_from_local)
+                                   MODE_FLAG_CUSTOM, RESULTS, global_from_local, text_chunk)
 from runtime.node_io import Stalled
 
 RETRY_S = 0.5
@@ -19,6 +23,9 @@ CONNECT_S = 30.0      # the bring-up of our own vehicle, each step, must succeed
 LANE_STEP_M = 10.0     # mission waypoints along the lane every this many metres of centre lane
 KEEP = frozenset({"COMMAND_ACK", "STATUSTEXT", "MISSION_REQUEST_INT", "MISSION_REQUEST",
                   "MISSION_ACK"})
+# words a vehicle's text about a command's refusal contains (ArduPilot's wording)
+REASON_WORDS = {CMD_ARM_DISARM: ("Arm", "PreArm", "arm"), CMD_DO_SET_MODE: ("mode", "Mode")}
+WARNING = 4   # MAV_SEVERITY_WARNING: this and lower numbers are warnings and errors
 
 
 def lane_waypoints(lane, length_m: float, origin) -> list[tuple[int, int, float]]:
@@ -39,7 +46,10 @@ class BringUp:
     def __init__(self, proc, codec, timeout_s: float, now=time.monotonic):
         self.proc, self.codec, self.timeout_s, self.now = proc, codec, timeout_s, now
         self.target = (proc.vid, PLANT_COMPONENT)
-        self.reasons: list[str] = []
+        self.reasons: list[tuple[float, int, str]] = []   # (time, severity, text) received
+        self.texts = TextAssembler()
+        self.sent_at = -1e9          # the last attempt of the command under way
+        self.command_under_way: int | None = None
         self._last_hb = -1e9
 
     def _poll(self, timeout_s: float) -> list:
@@ -56,15 +66,32 @@ class BringUp:
                 stock.on_message(msg, self.now())
             if msg.get_type() == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-                self.reasons.append(text.rstrip("\x00"))
+                for whole in self.texts.feed(msg.get_srcSystem(), *text_chunk(msg), text):
+                    self.reasons.append((self.now(), msg.severity, whole))
+                    del self.reasons[:-50]   # bounded: only the recent ones matter
         return out
 
-    def _until(self, what: str, send, done, backoff: bool = False) -> None:
+    def reason(self, command: int | None = None) -> str | None:
+        """The text that says why the attempt under way was refused: among those since
+        it was sent, the newest whose words are the command's, else the newest warning
+        or error, else the newest; None if there is none."""
+        recent = [(sev, text) for t, sev, text in self.reasons if t >= self.sent_at - 0.05]
+        words = REASON_WORDS.get(command, ())
+        for pick in (lambda sev, text: any(w in text for w in words),
+                     lambda sev, text: sev <= WARNING, lambda sev, text: True):
+            found = [text for sev, text in recent if pick(sev, text)]
+            if found:
+                return found[-1]
+        return None
+
+    def _until(self, what: str, send, done, backoff: bool = False, command: int | None = None) -> None:
         """Send, then wait for ``done(msg)``; re-send every RETRY_S until the deadline
         (``backoff``: the wait grows 1.5x a try, to 5 s, for a vehicle not ready yet)."""
         deadline = self.now() + self.timeout_s
         retry = RETRY_S
+        self.command_under_way = command   # whose refusal texts to look for
         while self.now() < deadline:
+            self.sent_at = self.now()
             send()
             end = self.now() + retry
             if backoff:
@@ -78,9 +105,11 @@ class BringUp:
                         end = self.now() + RETRY_S
                         continue
                     if isinstance(verdict, str):
+                        why = self.reason(self.command_under_way)
                         raise Stalled(f"autopilot {self.proc.vid}: {what} refused ({verdict})"
-                                      + (f": {self.reasons[-1]}" if self.reasons else ""))
-        last = f" (last reason: {self.reasons[-1]})" if self.reasons else ""
+                                      + (f": {why}" if why else ""))
+        why = self.reason(self.command_under_way)
+        last = f" (last reason: {why})" if why else ""
         raise Stalled(f"autopilot {self.proc.vid}: no {what} in {self.timeout_s:.0f} s{last}")
 
     def wait_heartbeat(self) -> None:
@@ -99,7 +128,6 @@ class BringUp:
         (a stock vehicle refusing while it boots) FAILED and DENIED are too, with
         back-off, each refusal and its STATUSTEXT reason logged."""
         names = {v: k for k, v in RESULTS.items()}
-        self.reasons.clear()   # only this command's reasons
 
         def done(msg):
             if msg.get_type() != "COMMAND_ACK" or msg.command != command:
@@ -107,12 +135,12 @@ class BringUp:
             if msg.result == RESULTS["accepted"]:
                 return True
             if msg.result == RESULTS["temporarily_rejected"] or persist:
-                reason = self.reasons[-1] if self.reasons else names.get(msg.result, msg.result)
+                reason = self.reason(command) or names.get(msg.result, msg.result)
                 print(f"autopilot {self.proc.vid}: {what} refused ({reason}); retrying", flush=True)
                 return None
             return names.get(msg.result, str(msg.result))
         self._until(f"acceptance of {what}", lambda: self.proc.port.send(self.codec.command_long(
-            self.target, command, *params)), done, backoff=persist)
+            self.target, command, *params)), done, backoff=persist, command=command)
 
     def read_param(self, name: str) -> float:
         codec, port = self.codec, self.proc.port

@@ -349,8 +349,9 @@ class AutopilotProcess(Node):
         text = (f"router silent {self.timing.router_timeout_s:g} s: on estimates" if news == "silent"
                 else "router heard again")
         print(f"autopilot {self.vid}: t = {t:g} s: {text}", flush=True)
-        self.port.send(self.port.codec.statustext("warning" if news == "silent" else "info",
-                                                  f"CPF {text}"))
+        for packet in self.port.codec.statustext("warning" if news == "silent" else "info",
+                                                 f"CPF {text}"):
+            self.port.send(packet)
 
     def ready(self, k: int) -> None:
         """Progress to the router (lockstep: READY on the clock; real time: on Zenoh);

@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as _mav
 
 from comms.mavlink_codec import MAV_TYPES, MavlinkCodec, _ms_from_us
 from comms.mavlink_codec import _global_from_local as global_from_local
+from comms.statustext import chunks
 
 # custom_mode numbers per vehicle type: {mode name: number}; names as the GCS shows them
 CUSTOM_MODES = {
@@ -133,10 +134,20 @@ class NamedValue(NamedTuple):
 
 class Text(NamedTuple):
     """STATUSTEXT from the companion (its ``severity`` a SEVERITY name, the nearest one
-    at or above what it sent), forwarded to a ground station."""
+    at or above what it sent; ``text_id`` / ``chunk_seq``: a chunk of a long one,
+    comms/statustext.py), forwarded to a ground station."""
 
     severity: str
     text: str
+    text_id: int = 0
+    chunk_seq: int = 0
+
+
+def text_chunk(msg: Any) -> tuple[int, int]:
+    """(id, chunk_seq) of a STATUSTEXT; (0, 0) without MAVLink 2's extensions (then
+    ``msg.id`` is the message id, 253, as MAVProxy notes: chunk_seq says which)."""
+    seq = getattr(msg, "chunk_seq", None)
+    return (0, 0) if seq is None else (int(msg.id), int(seq))
 
 
 class StreamRequest(NamedTuple):
@@ -190,7 +201,7 @@ def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamR
         return NamedValue(_text(msg.name), msg.value, msg.time_boot_ms)
     if kind == "STATUSTEXT":   # lower MAV_SEVERITY is graver; anything graver is critical
         names = [n for n, v in sorted(SEVERITY.items(), key=lambda kv: kv[1]) if v <= msg.severity]
-        return Text(names[-1] if names else "critical", _text(msg.text))
+        return Text(names[-1] if names else "critical", _text(msg.text), *text_chunk(msg))
     if kind == "REQUEST_DATA_STREAM":
         names = DATA_STREAMS.get(msg.req_stream_id, ())
         return StreamRequest(names, float(msg.req_message_rate) if msg.start_stop else 0.0)
@@ -219,6 +230,7 @@ class VehicleCodec(MavlinkCodec):
         self.vehicle_type = vehicle_type
         self.mav_type = MAV_TYPES[vehicle_type]
         self.modes = CUSTOM_MODES[vehicle_type]
+        self._text_id = 0   # STATUSTEXT chunk sequences sent
 
     def pack(self, msg: Any) -> bytes:
         mav = self.mav
@@ -251,9 +263,12 @@ class VehicleCodec(MavlinkCodec):
     def command_ack(self, command: int, result: str, target: tuple[int, int]) -> bytes:
         return self.pack(self.mav.command_ack_encode(command, RESULTS[result], 0, 0, *target))
 
-    def statustext(self, severity: str, text: str) -> bytes:
-        raw = text.encode("ascii", "replace")[:50]
-        return self.pack(self.mav.statustext_encode(SEVERITY[severity], raw))
+    def statustext(self, severity: str, text: str) -> list[bytes]:
+        """The packets of ``text``: one, or MAVLink 2 chunks if it is longer than 50
+        bytes (comms/statustext.py), so it arrives whole."""
+        self._text_id += 1
+        return [self.pack(self.mav.statustext_encode(SEVERITY[severity], raw, text_id, seq))
+                for text_id, seq, raw in chunks(text, self._text_id)]
 
     def param_value(self, name: str, value: float, kind: str, count: int, index: int) -> bytes:
         return self.pack(self.mav.param_value_encode(name.encode("ascii"), float(value),

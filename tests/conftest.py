@@ -87,7 +87,7 @@ FILES = {
     "test_mavlink_signing.py": UNIT, "test_mavlink_wire.py": UNIT, "test_messages.py": UNIT,
     "test_observer.py": UNIT, "test_outer_loop.py": UNIT,
     "test_path_config.py": UNIT, "test_path_shapes.py": UNIT, "test_paths.py": UNIT,
-    "test_plausibility.py": UNIT, "test_mission_time.py": UNIT, "test_realtime_priority.py": UNIT,
+    "test_plausibility.py": UNIT, "test_mission_time.py": UNIT, "test_statustext.py": UNIT, "test_realtime_priority.py": UNIT,
     "test_repo_standalone.py": UNIT, "test_run_end.py": UNIT,
     "test_vehicle_hostile.py": UNIT, "test_node_life_cycle.py": UNIT,
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,

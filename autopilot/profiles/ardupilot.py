@@ -163,7 +163,8 @@ def run_stock(proc) -> dict:
         if (reason and reason[0]) != paused:
             state = f"stopped commanding: {reason[1]}" if reason else "commanding again"
             print(f"autopilot {proc.vid}: {state}", flush=True)
-            port.send(codec.statustext("warning" if reason else "info", f"CPF {state}"[:50]))
+            for packet in codec.statustext("warning" if reason else "info", f"CPF {state}"):
+                port.send(packet)
             port.send(codec.encode_named_float(k * proc.dt_us, "cpf_cmd", 0.0 if reason else 1.0))
             pauses.append((k * dt_s, reason[1] if reason else ""))
             paused = reason and reason[0]
@@ -236,4 +237,5 @@ class ArdupilotSide:
     @staticmethod
     def say(proc, severity: str, text: str) -> None:
         print(f"autopilot {proc.vid}: {text}", flush=True)
-        proc.port.send(proc.port.codec.statustext(severity, f"CPF {text}"))
+        for packet in proc.port.codec.statustext(severity, f"CPF {text}"):
+            proc.port.send(packet)

@@ -29,6 +29,7 @@ from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME
                                    MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
                                    Command, FtpRequest, MissionRequest, NamedValue, ParamRequest, Text,
                                    StreamRequest, VehicleCodec)
+from comms.statustext import TextAssembler
 from sil.vehicle.firmware.mission import MissionStore
 from sil.vehicle.firmware.state import Mode
 from sil.vehicle.firmware.streams import MAX_RATE_HZ, StreamRates
@@ -62,6 +63,7 @@ class VehicleServer:
         self._announced = 0
         self.named_values: dict = {}   # the companion's newest NAMED_VALUE_FLOAT per name
         self.text_window = [-1.0, 0]   # companion texts: (start [s], count) of this second
+        self.texts = TextAssembler()   # the companion's long texts, whole again
         self.refused_commands = 0           # the sum of refusals["commands"]
         self.refusals: dict[str, Counter[str]] = {kind: Counter() for kind in REFUSAL_KINDS}
         # sim time [s] of an accepted MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 2): the
@@ -80,11 +82,11 @@ class VehicleServer:
         events = self.fc.state.events
         for ev in events[self._announced:]:
             for name, codec in self.codecs.items():
-                self.out[name].append(codec.statustext(_SEVERITY.get(ev.kind, "info"), ev.text))
+                self.out[name].extend(codec.statustext(_SEVERITY.get(ev.kind, "info"), ev.text))
         self._announced = len(events)
 
     def say(self, link: str, severity: str, text: str) -> None:
-        self.out[link].append(self.codecs[link].statustext(severity, text))
+        self.out[link].extend(self.codecs[link].statustext(severity, text))
 
     # ---- requests -----------------------------------------------------------------
 
@@ -117,8 +119,9 @@ class VehicleServer:
         if self.text_window[1] >= TEXTS_PER_S:
             self.refusals["texts"]["rate"] += 1
             return
-        self.text_window[1] += 1
-        self.say("gcs", text.severity, text.text)
+        for whole in self.texts.feed("companion", text.text_id, text.chunk_seq, text.text):
+            self.text_window[1] += 1
+            self.say("gcs", text.severity, whole)
 
     def _named_value(self, value: NamedValue) -> None:
         if not math.isfinite(value.value):

@@ -116,6 +116,7 @@ FILES = {
     "test_zenoh_auth.py": MULTI,          # Zenoh sessions with credentials
     "test_zenoh_bus.py": MULTI,           # Zenoh sessions
     "test_rejoin.py": MULTI,              # a realtime fleet of standalone nodes, one restarted
+    "test_mavproxy_bridge.py": MULTI,     # MAVProxy bridging a stock face, realtime
 }
 TESTS = {
     ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
@@ -163,7 +164,7 @@ NOT_UNIT_FIXTURES = {
 }
 # On the wall clock: whole files, and tests of files otherwise not.
 REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py",
-                  "test_rejoin.py"}
+                  "test_rejoin.py", "test_mavproxy_bridge.py"}
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
     ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),

@@ -42,6 +42,7 @@ from typing import NamedTuple
 from autopilot import companion
 from autopilot.core.observer import surge_from_ground_velocity
 from autopilot.plausibility import MAX_RANGE_M, MAX_SPEED_MPS, MAX_YAW_RATE_RPS
+from autopilot.profiles.stream_rate import StreamRate
 from comms.mavlink_codec import PLANT_COMPONENT, local_from_global
 from comms.mavlink_vehicle import CMD_DO_SET_MODE, CUSTOM_MODES, MODE_FLAG_ARMED, STREAM_NUMBERS
 from runtime.clock import FixedRateLoop
@@ -142,6 +143,7 @@ def run_stock(proc) -> dict:
     paused: str | None = None            # the kind of reason commanding is stopped for
     pauses: list[tuple[float, str]] = []
     vehicle_hb = None                     # the vehicle's own (component 1) last HEARTBEAT
+    rate = StreamRate("LOCAL_POSITION_NED", proc.side.cfg.stream_rate_hz, time.monotonic())
     k0 = proc.join_mission()              # tick k at the mission epoch + k dt
     loop.start(max(0.0, time.time() - proc.timing.mission.epoch) - k0 * dt_s, k0)
     for k in range(k0, proc.n_ticks):
@@ -151,7 +153,10 @@ def run_stock(proc) -> dict:
         now = time.monotonic()
         for msg in port.receiver.inbox:
             proc.stock.on_message(msg, now)
+            rate.on_message(msg.get_type(), now)
         port.receiver.inbox = []
+        if (news := rate.news(now)) is not None:   # a bridge may have changed the rate
+            ArdupilotSide.say(proc, "warning" if rate.short else "info", news)
         proc.drain_bus(0.0)
         hb = port.receiver.last_heartbeat
         if hb is not None and hb.component_id == PLANT_COMPONENT:
@@ -180,7 +185,7 @@ def run_stock(proc) -> dict:
         loop.wait()
     proc.side.end_mission(proc)
     return dict(loop.stats(), wall_s=time.monotonic() - loop.t0, pauses=pauses,
-                state_rejected=proc.stock.rejected)
+                state_rejected=proc.stock.rejected, state_rate_hz=rate.rates)
 
 
 # ArduPilot Rover's custom modes a run may end in (Rover's mode numbers)

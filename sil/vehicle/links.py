@@ -3,7 +3,10 @@
 - ``companion``: the CPF autopilot. Accepted only as one MAVLink 2 frame per datagram
   from its system id (= vehicle id) and MAV_COMP_ID_ONBOARD_COMPUTER, and from the
   address the link was set up with (unless MAVLink 2 signing is on: then the
-  signature is the identity).
+  signature is the identity). With ``bridge`` (a stock face: a Rover serves whatever
+  comes on its port), frames of a ground station (system id 255) that a bridge such as
+  MAVProxy sends on this link are served too (its stream-rate requests, parameter
+  reads, ...), but never its setpoints.
 - ``gcs``: a ground station, reached at ``endpoints.gcs``; this end sends from its
   own socket and listens there for replies (as QGroundControl and MAVProxy expect).
   Only system id 255 from the configured GCS address (unless signed) is accepted
@@ -33,7 +36,7 @@ _SETPOINT_ID = 84   # SET_POSITION_TARGET_LOCAL_NED
 class FcLink:
     def __init__(self, name: str, vehicle_id: int, endpoint: UdpEndpoint, codec: VehicleCodec,
                  fixed_peer: tuple[str, int] | None = None, signer: Signer | None = None,
-                 verifier: Verifier | None = None):
+                 verifier: Verifier | None = None, bridge: bool = False):
         self.name, self.vid = name, vehicle_id
         self.endpoint, self.codec = endpoint, codec
         self.fixed_peer = resolved(fixed_peer) if verifier is None and fixed_peer else None
@@ -45,6 +48,10 @@ class FcLink:
         self.drops: Counter[str] = Counter()
         self.frames = 0
         self.companion_heartbeats = 0
+        # a bridge's own frames (system 255) on the companion link, requests only
+        self.bridged = MavlinkReceiver(expected_system=GCS_SYSTEM, wanted=VEHICLE_REQUESTS,
+                                       keep=VEHICLE_REQUESTS - {"SET_POSITION_TARGET_LOCAL_NED"}) \
+            if companion and bridge else None
 
     def send(self, packet: bytes) -> None:
         if self.signer is not None:
@@ -59,6 +66,11 @@ class FcLink:
         for datagram, address in self.endpoint.recv_from(timeout_s):
             self.frames += 1
             reason = self._screen(datagram, address)
+            if reason == "bridged":
+                for sig in self.bridged.feed_signals(datagram):   # a setpoint: never obeyed
+                    self.drops["setpoint_from_non_companion" if isinstance(sig, Setpoint)
+                               else "not_a_request"] += 1
+                continue
             if reason is not None:
                 self.drops[reason] += 1
                 continue
@@ -73,6 +85,9 @@ class FcLink:
             if rx.counters["heartbeat"] != before[0] and self.name == "companion":
                 self.companion_heartbeats += 1
         messages, rx.inbox = rx.inbox, []
+        if self.bridged is not None and self.bridged.inbox:
+            messages += self.bridged.inbox
+            self.bridged.inbox = []
         return setpoints, messages
 
     def _screen(self, d: bytes, address) -> str | None:
@@ -90,6 +105,8 @@ class FcLink:
             # here is then the only one (no second frame or MAVLink 1 frame slips past)
             if not one_v2:
                 return "not_one_mavlink2_frame"
+            if self.bridged is not None and d[5] == GCS_SYSTEM:
+                return "bridged"
             if d[6] != AUTOPILOT_COMPONENT:
                 return "wrong_component"
         elif one_v2 and (d[7] | d[8] << 8 | d[9] << 16) == _SETPOINT_ID:

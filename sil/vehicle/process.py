@@ -93,7 +93,7 @@ class PlantProcess(Node):
             "companion", vehicle_id,
             UdpEndpoint(*plant_address(scn, vehicle_id), *peer, tap=self.tlog, tap_clock=sim_us),
             VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=peer,
-            **signing.get("companion", {}))}
+            bridge=stock, **signing.get("companion", {}))}
         gcs = gcs_address(scn)
         if gcs is not None:
             self.links["gcs"] = FcLink(

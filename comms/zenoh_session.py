@@ -3,7 +3,10 @@
 Every publisher is reliable, uses ``CongestionControl.BLOCK`` (the default DROP loses
 messages at high rate) and one priority (``Priority.DATA``), so that Zenoh keeps
 the order of everything one session sends (a vehicle's lockstep fence, put after
-its subscription is declared, reaches the router after that declaration).
+its subscription is declared, reaches the router after that declaration). Under the
+low-latency transport (comms/zenoh_settings.py) congestion control is not applied: a
+put writes to the link's socket on the caller's thread and would wait only on a full
+send buffer, which ``TCP_SO_SNDBUF`` keeps from filling within a lease.
 
 Here: the bus's errors, opening a session (``open_session``; a client's, retried),
 publishers with that QoS, and ``_Link``, the receive queue and the close that every

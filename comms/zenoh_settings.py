@@ -5,7 +5,9 @@ no multicast and no gossip scouting, so a vehicle only ever talks to the router;
 the transport runs in low-latency mode with QoS off. ``zenoh_config`` builds a
 router's or a client's config; ``star_access_control`` is the router's access-control
 block under which no ``tx`` sample leaves the router. Setting ``ZENOH_RUNTIME`` here
-(unless it is already set) hands Zenoh's tokio runtimes over to one.
+(unless it is already set) hands Zenoh's tokio runtimes but rx over to one. The TCP
+send buffer, the lease and rx's own workers are what keep a fleet served while one of
+its links is dead (docs/deployment.md, "Across hosts: links that fail").
 """
 from __future__ import annotations
 
@@ -18,13 +20,24 @@ from collections.abc import Iterable
 from comms.zenoh_keys import PREFIX, check_fleet
 
 #: Zenoh's tokio runtimes: by default rx, tx, net and acc each get their own worker
-#: threads, so one sample crosses several threads in each process. Handing them all
-#: over to the one ``app`` runtime halves the context switches of a lockstep run
-#: (measured: 44 -> 23 per tick for 7 processes) and cuts the barrier's wall time
-#: by about a third. Read once, when the first session opens; set ZENOH_RUNTIME
-#: yourself to override.
-ZENOH_RUNTIME = "(rx: (handover: app), tx: (handover: app), net: (handover: app), " \
-                "acc: (handover: app))"
+#: threads. tx, net and acc are handed over to the one ``app`` runtime (fewer threads
+#: a sample crosses); rx keeps a runtime of its own with RX_WORKER_THREADS workers,
+#: because a session that dies is closed on an rx worker *blocking it*: its TCP socket
+#: has SO_LINGER 10 s (fixed in zenoh-link-tcp), so the close() at the lease's expiry
+#: waits until what the dead link never acknowledged is delivered, or 10 s. With rx
+#: handed over to ``app`` too (one worker) that froze every session of the process:
+#: a router whose boat's link was cut for 15 s heard none of the other boats from the
+#: lease's expiry until the link came back (measured: 5-10 s), declared them all lost
+#: at once and ended the run (docs/deployment.md, "Across hosts: links that fail").
+#: With its own workers, each close holds one worker and the rest serve the live
+#: sessions: up to RX_WORKER_THREADS - 1 sessions may die at once. Idle workers cost
+#: next to nothing per message (measured on a 5200-tick lockstep run of the paper
+#: scenario, 7 processes: 8.7-9.0 voluntary context switches per tick against 8.5-8.8
+#: with rx handed over too, CPU within the machine's noise).
+#: Read once, when the first session opens; set ZENOH_RUNTIME yourself to override.
+RX_WORKER_THREADS = 8
+ZENOH_RUNTIME = f"(rx: (worker_threads: {RX_WORKER_THREADS}), tx: (handover: app), " \
+                f"net: (handover: app), acc: (handover: app))"
 os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 import zenoh  # noqa: E402 - after ZENOH_RUNTIME is set
@@ -40,6 +53,26 @@ DEFAULT_CONNECT_TIMEOUT_S = 10.0
 RETRY_PERIOD_INIT_MS = 50
 RETRY_PERIOD_MAX_MS = 500
 RETRY_PERIOD_INCREASE_FACTOR = 2.0
+#: TCP send buffer of every link (``transport/link/tcp/so_sndbuf``; Linux doubles it and
+#: caps it at net.core.wmem_max). In the low-latency transport a put is written to the
+#: socket on the caller's thread and congestion control does not apply, so once a dead
+#: link's send buffer is full a put blocks its caller (the router's delivery loop, a
+#: vehicle's tick) until the link comes back, and the lease cannot close the session
+#: meanwhile (the blocked write holds the link): measured, a router delivering 100
+#: puts/s to a boat cut for 15 s blocked 26 s with Linux's default 16 KiB, with
+#: CongestionControl.DROP as with BLOCK. 1 MiB (2 MiB as Linux counts it; 416 KiB where
+#: wmem_max is Linux's default 212992) holds a lease's worth of thousands of messages
+#: a second (measured: 900 deliveries/s to a boat cut for 15 s, none blocked); the
+#: lease then closes the dead session and later puts go nowhere.
+TCP_SO_SNDBUF = 1 << 20
+#: Session lease (``transport/link/tx/lease``): a session that hears nothing for this
+#: long is closed, on both ends; keep-alives go out 4 times a lease (Zenoh's
+#: ``keep_alive`` 4: every second). Zenoh's default is 10 s; 4 s is shorter than the
+#: router's default ``run.vehicle_timeout_s`` (5 s), so by the time the router declares
+#: a vehicle lost its dead session is gone with what it had buffered, and the vehicle
+#: comes back on a fresh session within RETRY_PERIOD_MAX_MS of its link's return
+#: instead of replaying up to 10 s of stale messages over the old one.
+LEASE_MS = 4000
 
 _ENDPOINT_RE = re.compile(
     r"(?P<proto>[a-z][a-z0-9-]*)/"
@@ -136,6 +169,8 @@ def zenoh_config(mode: str, listen: str | Iterable[str] = (),
     # must be configured the same way.
     put("transport/unicast/lowlatency", True)
     put("transport/unicast/qos/enabled", False)
+    put("transport/link/tcp/so_sndbuf", TCP_SO_SNDBUF)
+    put("transport/link/tx/lease", LEASE_MS)
     if mode == "router":
         put("listen/timeout_ms", 0)
         put("listen/exit_on_failure", True)

@@ -112,6 +112,7 @@ FILES = {
     "test_vehicle_gcs.py": MULTI,         # realtime runs with a GCS
     "test_zenoh_auth.py": MULTI,          # Zenoh sessions with credentials
     "test_zenoh_bus.py": MULTI,           # Zenoh sessions
+    "test_netns_fleet.py": MULTI,         # a fleet across network namespaces, real time
 }
 TESTS = {
     ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
@@ -157,7 +158,8 @@ NOT_UNIT_FIXTURES = {
     "star",             # test_zenoh_auth.py: an authenticating Zenoh router
 }
 # On the wall clock: whole files, and tests of files otherwise not.
-REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py"}
+REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py",
+                  "test_netns_fleet.py"}
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
     ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),

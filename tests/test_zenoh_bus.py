@@ -109,6 +109,10 @@ def test_config_router_and_client_keys():
     retry = json.loads(c.get_json("connect/retry"))
     assert retry["period_init_ms"] == zst.RETRY_PERIOD_INIT_MS
     assert retry["period_max_ms"] == zst.RETRY_PERIOD_MAX_MS
+    for cfg in (r, c):   # what keeps a fleet served while one link is dead (test_netns_fleet.py)
+        assert json.loads(cfg.get_json("transport/link/tx/lease")) == zst.LEASE_MS
+        assert json.loads(cfg.get_json("transport/link/tcp/so_sndbuf")) == zst.TCP_SO_SNDBUF
+    assert "rx: (handover" not in zst.ZENOH_RUNTIME and "rx: (worker_threads" in zst.ZENOH_RUNTIME
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -300,7 +300,7 @@ class AutopilotProcess(Node):
                  "clock": self.timing.counters(),
                  "link": self.port.counters(), "loop": loop,
                  "bus": {"sent": self.bus.sent, "received": self.bus.received,
-                         "dropped": dict(self.bus.dropped)}}
+                         "dropped": dict(self.bus.dropped), "send_failures": self.bus.send_failures}}
         self.rows.close(stats)
         self.estimates.close({})
 

@@ -194,8 +194,11 @@ class RouterProcess(Node):
         """One turn of the delivery loop: wait for what comes until the next copy is due
         (at most 0.2 s) and take it; None once every vehicle not lost has run its last
         tick, or (a run until the path end) every target has arrived: then STOP."""
-        if self.core.all_ready(self.n_ticks, excluding=self.lost):
+        if len(self.lost) < len(self.ids) and self.core.all_ready(self.n_ticks, excluding=self.lost):
             return None
+        if self.lost and len(self.lost) == len(self.ids) and \
+                time.monotonic() - self.t0 > self.n_ticks * self.dt_us * 1e-6 + self.vehicle_timeout_s:
+            return None   # every vehicle lost, and the run's planned end long past
         if self.until_path_end and self.all_arrived():
             self.stop_vehicles(time.monotonic() - self.t0)
             return None
@@ -288,10 +291,15 @@ class RouterProcess(Node):
                 self.link.deliver(dst, out)
 
     def finish_realtime(self) -> None:
-        if self.end_summary is None:   # every vehicle not lost reached the last tick
-            last = min((self.core.ready.get(i, 0) for i in self.ids if i not in self.lost),
-                       default=self.n_ticks) - 1
+        """The end's summary: the tick every vehicle not lost reached; with every vehicle
+        lost, the furthest any reached, and the reason ``all_lost``."""
+        if self.end_summary is None:
+            live = [self.core.ready.get(i, 0) for i in self.ids if i not in self.lost]
+            last = (min(live) if live else max(self.core.ready.values(), default=0)) - 1
             self.end_summary = self.end.summary(self.dt_us, last)
+            if not live:
+                self.end_summary["reason"] = "all_lost"
+                print(f"router: every vehicle lost; the run ends at tick {last}", flush=True)
 
     def all_arrived(self) -> bool:
         """Real time: every vehicle not lost has reported its target at the path's end."""
@@ -374,6 +382,7 @@ class RouterProcess(Node):
         late = sorted(self.lateness_s)
         stats = dict(self.core.channel.counts(), ended=ended, rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
+                     send_failures=self.link.send_failures,
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
                      mission={"epoch_unix_s": self.mission.epoch,
                               "taken_up_from_the_vehicles": self.mission.adopted,

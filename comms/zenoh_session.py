@@ -165,6 +165,7 @@ class _Link:
         self._session = None
         self._entities = []
         self._queue = queue.SimpleQueue()
+        self.send_failures = 0   # puts Zenoh refused on an open session (counted, not fatal)
 
     @property
     def closed(self) -> bool:
@@ -206,4 +207,6 @@ class _Link:
         except zenoh.ZError as exc:
             if self._closed:
                 raise BusClosedError(f"{what}: link closed") from exc
-            raise BusError(f"{what}: {exc}") from exc
+            # a put Zenoh refuses while the session is open (its link gone, say) is
+            # counted, never fatal: a link fails, the node does not; the next one tries again
+            self.send_failures += 1

@@ -80,6 +80,7 @@ class RouterProcess(Node):
         self.heard: dict[int, float] = {}         # real time: when each vehicle was last heard
         self.lost: dict[int, float] = {}          # vehicle -> router time it was declared lost
         self.restarting: dict[int, int] = {}       # restarted vehicle -> its READY then
+        self.to_lost = 0   # real time: copies delivered while their addressee was lost
         self.ledger = LedgerFile(Path(run_dir) / "router.jsonl")   # streamed (take_settled)
         self.flushed_tick = 0
         self.ledger_flushed = time.monotonic()
@@ -288,6 +289,8 @@ class RouterProcess(Node):
         while (due := channel.next_due_us()) is not None and due <= now_us:
             self.lateness_s.append((now_us - due) * 1e-6)
             for dst, out in channel.release(due, now_us * 1e-6):
+                if dst in self.lost:   # handed to Zenoh all the same: it may come back
+                    self.to_lost += 1
                 self.link.deliver(dst, out)
 
     def finish_realtime(self) -> None:
@@ -383,6 +386,9 @@ class RouterProcess(Node):
         stats = dict(self.core.channel.counts(), ended=ended, rejected=dict(self.core.rejected),
                      link_dropped=dict(self.link.dropped), cpu=cpu_times(),
                      send_failures=self.link.send_failures,
+                     # the ledger's "delivered" = handed to Zenoh; these went to a vehicle
+                     # the router had declared lost (most are never received)
+                     delivered_while_lost=self.to_lost,
                      clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
                      mission={"epoch_unix_s": self.mission.epoch,
                               "taken_up_from_the_vehicles": self.mission.adopted,

@@ -81,7 +81,9 @@ def test_no_fork_while_another_thread_runs(monkeypatch):
     finally:
         stop.set()
         t.join(5.0)
-    assert spawn.can_fork()
+    # that thread gone, only native ones decide (an earlier test of this process may have
+    # opened a Zenoh session, whose runtime threads stay: then no fork either)
+    assert spawn.can_fork() == (not spawn.foreign_threads())
     monkeypatch.setenv("CPF_SPAWN", "exec")
     assert not spawn.can_fork()
 

@@ -25,9 +25,8 @@ from comms.build import channel_from_scenario, uses_distance
 from comms.channel import LedgerFile
 from comms.lockstep_clock import READY, decode_mark, encode_mark
 from comms.mavlink_udp import UdpEndpoint, resolved
-from comms.messages import (CLOCK, JOINED, LOST, ROUTER_ID, STOP, DecodeError, GammaMessage,
-                            encode)
-from comms.mission_time import CLOCK_EVERY_S, MissionStart
+from comms.messages import ROUTER_ID, STOP, DecodeError, GammaMessage, encode
+from comms.router_fleet import FleetWatch
 from comms.router import RouterCore
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
@@ -75,25 +74,20 @@ class RouterProcess(Node):
         # other identity; gamma messages have Zenoh's authentication)
         self.clock_sources = {resolved(a): i for i, a in self.clock_peers.items()}
         self.clock_rejected: Counter[str] = Counter()
-        self.neighbours_of = scn.neighbours_of()
         self.vehicle_timeout_s = scn.run.vehicle_timeout_s
-        self.heard: dict[int, float] = {}         # real time: when each vehicle was last heard
-        self.lost: dict[int, float] = {}          # vehicle -> router time it was declared lost
-        self.restarting: dict[int, int] = {}       # restarted vehicle -> its READY then
+        # real time: the mission time, silent, rejoined and restarted vehicles
+        self.fleet = FleetWatch(self.ids, scn.neighbours_of(), self.vehicle_timeout_s,
+                                scn.run.fleet_start_timeout_s, self.dt_us, self.core, self.link)
+        self.lost = self.fleet.lost               # vehicle -> when it was declared lost
         self.to_lost = 0   # real time: copies delivered while their addressee was lost
         self.ledger = LedgerFile(Path(run_dir) / "router.jsonl")   # streamed (take_settled)
         self.flushed_tick = 0
         self.ledger_flushed = time.monotonic()
         self.lock = threading.Lock()   # the core and the ledger: main thread and Zenoh's
-        self.lost_events: list[dict] = []
         self.last_progress = 0.0
         self.done = threading.Event()   # lockstep: the core says the run has ended
         self.progress = 0               # lockstep: releases so far (the watchdog's sign of life)
         self.loop_cpu_s: float | None = None
-        self.t0 = 0.0                   # real time: mission time 0 (monotonic clock)
-        self.mission = MissionStart(self.ids, scn.run.fleet_start_timeout_s)
-        self.clocks_sent = 0            # real time: CLOCK messages (their seq)
-        self.last_clock = -math.inf
         self.turn = -1                  # real time: delivery-loop turns
         if distance:  # real time: ranges from the newest truth of each vehicle
             self.realtime_positions = lambda t_s: self.core.latest_positions()
@@ -185,9 +179,9 @@ class RouterProcess(Node):
     # ---- real-time hooks ---------------------------------------------------------------
 
     def begin_realtime(self) -> None:
-        """Mission time 0 is not known yet (``answer_hellos`` decides it); until then
+        """Mission time 0 is not known yet (comms/router_fleet.py decides it); until then
         the router's clock counts from its start."""
-        self.t0 = time.monotonic()
+        self.fleet.t0 = time.monotonic()
         if self.core.positions_needed:
             self.core.channel.positions = self.realtime_positions
 
@@ -195,97 +189,36 @@ class RouterProcess(Node):
         """One turn of the delivery loop: wait for what comes until the next copy is due
         (at most 0.2 s) and take it; None once every vehicle not lost has run its last
         tick, or (a run until the path end) every target has arrived: then STOP."""
-        if len(self.lost) < len(self.ids) and self.core.all_ready(self.n_ticks, excluding=self.lost):
+        fleet = self.fleet
+        if not fleet.all_lost() and self.core.all_ready(self.n_ticks, excluding=self.lost):
             return None
-        if self.lost and len(self.lost) == len(self.ids) and \
-                time.monotonic() - self.t0 > self.n_ticks * self.dt_us * 1e-6 + self.vehicle_timeout_s:
+        if fleet.all_lost() and \
+                fleet.mission_s() > self.n_ticks * self.dt_us * 1e-6 + self.vehicle_timeout_s:
             return None   # every vehicle lost, and the run's planned end long past
         if self.until_path_end and self.all_arrived():
-            self.stop_vehicles(time.monotonic() - self.t0)
+            self.stop_vehicles(fleet.mission_s())
             return None
         channel = self.core.channel
-        now_us = round((time.monotonic() - self.t0) * 1e6)
+        now_us = round(fleet.mission_s() * 1e6)
         due = channel.next_due_us()
         wait_s = 0.2 if due is None else min(0.2, max(0.0, (due - now_us) * 1e-6))
         for item in self.link.receive(wait_s):
             if isinstance(item, Truth):
                 self.core.on_truth(item.vehicle_id, item.payload, realtime=True)
             else:
-                self.heard[item[0]] = time.monotonic()
-                self.core.on_payload(*item, round((time.monotonic() - self.t0) * 1e6))
-        self.answer_hellos()
+                fleet.heard[item[0]] = time.monotonic()
+                self.core.on_payload(*item, round(fleet.mission_s() * 1e6))
+        fleet.answer_hellos()
         self.turn += 1
         return self.turn
-
-    def answer_hellos(self) -> None:
-        """Real time, the mission time (comms/mission_time.py): each HELLO is answered by a
-        CLOCK; the epoch is decided once the fleet is up (then the router's own clock
-        moves to it, and every vehicle is told); every CLOCK_EVERY_S each vehicle is
-        told again. A HELLO from a vehicle that had run already is a restart: its
-        neighbours are told (JOINED) that they owe it their gamma."""
-        wall = time.time()
-        hellos, self.core.hellos = self.core.hellos, []
-        ready = self.core.ready
-        for i, then in list(self.restarting.items()):
-            if ready.get(i, -1) > then:   # ticking again: a later HELLO is a new restart
-                del self.restarting[i]
-        for i in hellos:   # a HELLO is repeated until answered: one restart, one notice
-            if i in ready and self.mission.epoch is not None and i not in self.restarting:
-                self.restarting[i] = ready[i]
-                self.rejoin(i, "restarted")
-            self.mission.hello(i, wall)
-        decided = self.mission.epoch is not None
-        if not decided and self.core.epochs:   # started again while the mission goes on
-            epoch = self.mission.adopt(self.core.epochs, wall, self.dt_us * 1e-6)
-            if epoch is not None:
-                self.t0 = time.monotonic() + (epoch - time.time())
-                self.lost_events.append({"vehicle": 0, "t_s": round(wall - epoch, 3),
-                                         "event": "router_restarted"})
-                print(f"router: taking up the mission under way at t = {wall - epoch:.1f} s "
-                      "(its epoch from the vehicles' READY)", flush=True)
-        epoch = self.mission.decide(wall)
-        if epoch is not None and not decided and not self.mission.adopted:
-            self.t0 = time.monotonic() + (epoch - time.time())
-            missing = self.mission.missing()
-            print(f"router: mission time 0 at {time.strftime('%H:%M:%S', time.gmtime(epoch))}"
-                  f".{int(epoch % 1 * 1000):03d} UTC ("
-                  + (f"starting without vehicles {missing}: not up in "
-                     f"{self.mission.timeout_s:g} s)" if missing else "every vehicle is up)"),
-                  flush=True)
-        targets = hellos
-        if epoch is not None and (not decided or time.monotonic() - self.last_clock >= CLOCK_EVERY_S):
-            self.last_clock = time.monotonic()
-            targets = self.ids
-        for i in dict.fromkeys(targets):
-            self.send_clock(i)
-
-    def send_clock(self, i: int) -> None:
-        """A CLOCK to vehicle i: the epoch (0: not yet), the router's wall clock, the
-        highest seq had from i."""
-        epoch = self.mission.epoch or 0.0
-        self.clocks_sent += 1
-        self.link.deliver(i, encode(GammaMessage(ROUTER_ID, self.clocks_sent, time.time(), epoch,
-                                                 CLOCK, ack_seq=self.core.last_seq.get(i, 0),
-                                                 dst=i)))
-
-    def rejoin(self, i: int, event: str) -> None:
-        """Vehicle i restarted or came back: recorded, and JOINED both ways: each
-        neighbour owes it its gamma, and it owes each neighbour its own."""
-        t_s = time.monotonic() - self.t0
-        self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": event})
-        print(f"router: vehicle {i} {event}; telling {list(self.neighbours_of[i])}", flush=True)
-        notice = len(self.lost_events)   # increasing: a later notice is not a duplicate
-        for j in self.neighbours_of[i]:
-            self.link.deliver(j, encode(GammaMessage(i, notice, t_s, 0.0, JOINED, dst=j)))
-            self.link.deliver(i, encode(GammaMessage(j, notice, t_s, 0.0, JOINED, dst=i)))
 
     def realtime_step(self, turn: int) -> None:
         """Silent vehicles, progress, the ledger, then every copy due by now."""
         channel = self.core.channel
-        self.watch_silence(time.monotonic() - self.t0)
+        self.fleet.watch_silence()
         self.report_progress()
         self.stream_ledger(round(REALTIME_LEDGER_LAG_S * 1e6 / self.dt_us))
-        now_us = round((time.monotonic() - self.t0) * 1e6)
+        now_us = round(self.fleet.mission_s() * 1e6)
         while (due := channel.next_due_us()) is not None and due <= now_us:
             self.lateness_s.append((now_us - due) * 1e-6)
             for dst, out in channel.release(due, now_us * 1e-6):
@@ -351,26 +284,6 @@ class RouterProcess(Node):
         tmp.write_text(json.dumps(state))
         os.replace(tmp, Path(self.run_dir) / "progress.json")
 
-    def watch_silence(self, t_s: float) -> None:
-        """Real time: a vehicle silent past vehicle_timeout_s (after it was first heard)
-        is lost: recorded, and each neighbour is told (a LOST message on its rx key);
-        heard again, it rejoins (its neighbours take it back with its next gamma)."""
-        now = time.monotonic()
-        for i, heard in self.heard.items():
-            if i in self.lost:
-                if heard > now - self.vehicle_timeout_s and heard >= self.lost[i]:
-                    del self.lost[i]
-                    self.rejoin(i, "rejoined")
-            elif now - heard > self.vehicle_timeout_s:
-                self.lost[i] = now
-                self.lost_events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "lost"})
-                nbs = self.neighbours_of[i]
-                print(f"router: vehicle {i} lost (silent for {self.vehicle_timeout_s:g} s); "
-                      f"telling {list(nbs)}", flush=True)
-                notice = len(self.lost_events)   # increasing: a later loss is not a duplicate
-                for j in nbs:
-                    self.link.deliver(j, encode(GammaMessage(i, notice, t_s, 0.0, LOST, dst=j)))
-
     def close(self) -> None:
         self.link.close()
         if self.clock is not None:
@@ -389,11 +302,7 @@ class RouterProcess(Node):
                      # the ledger's "delivered" = handed to Zenoh; these went to a vehicle
                      # the router had declared lost (most are never received)
                      delivered_while_lost=self.to_lost,
-                     clock_rejected=dict(self.clock_rejected), lost_vehicles=self.lost_events,
-                     mission={"epoch_unix_s": self.mission.epoch,
-                              "taken_up_from_the_vehicles": self.mission.adopted,
-                              "started_without": [] if self.mission.adopted
-                              else self.mission.missing()},
+                     clock_rejected=dict(self.clock_rejected), **self.fleet.stats(),
                      clock=self.clock.stats() if self.clock is not None else {},
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)

@@ -4,10 +4,13 @@
 Every bundle is copied to the same place on its own host, ``keys/`` next to the
 scenario file, so one scenario (``SETTINGS``) works on every host unchanged:
 
-- ``shore``: the router's ``users.txt`` (every user) and ``router.cred``;
-- ``vehicle-<i>``: ``vehicle-<i>.cred`` (its autopilot), ``plant-<i>.cred`` (its plant),
-  ``vehicle-<i>-companion.key`` (its companion link's key: 64 hex digits, its own) and
-  ``gcs.key`` (the ground-station link's passphrase);
+- ``shore``: the router's ``users.txt`` (every user), ``router.cred`` and every client
+  process's ``<user>.zid`` (its Zenoh id, to which the router's access control binds
+  that user: comms/zenoh_auth.py; an id, not a secret);
+- ``vehicle-<i>``: ``vehicle-<i>.cred`` and ``vehicle-<i>.zid`` (its autopilot),
+  ``plant-<i>.cred`` and ``plant-<i>.zid`` (its plant), ``vehicle-<i>-companion.key``
+  (its companion link's key: 64 hex digits, its own) and ``gcs.key`` (the
+  ground-station link's passphrase);
 - ``gcs``: ``gcs.key`` and, with ``endpoints.gcs``, ``signing.keys``: the line for
   MAVProxy's ``~/.mavproxy/signing.keys`` (``host:port passphrase``);
 - ``single-host`` instead of all of these: everything, for ``cpf run`` on one host.
@@ -15,7 +18,7 @@ scenario file, so one scenario (``SETTINGS``) works on every host unchanged:
 The GCS link has one passphrase for the fleet: every vehicle sends to the one
 ``endpoints.gcs`` address, and MAVProxy signs and checks a connection with one key
 (its ``signing key`` takes a passphrase, never a key, and hashes it as ``load_key``
-does). Every password and key comes from ``secrets``. ``write_bundles`` checks every
+does). Every password, key and Zenoh id comes from ``secrets``. ``write_bundles`` checks every
 target first and writes nothing if one exists; each bundle is written into a hidden
 temporary directory beside it and renamed into place, and a failure removes what the
 call wrote, so no half bundle is ever left.
@@ -28,7 +31,8 @@ import tempfile
 from pathlib import Path
 
 from comms.mavlink_signing import new_key_text, new_passphrase_text
-from comms.zenoh_auth import DICTIONARY, credential_text, dictionary_text, new_passwords
+from comms.zenoh_auth import (DICTIONARY, ZID, credential_text, dictionary_text, new_passwords,
+                              new_zids, zid_text)
 from runtime.config_vehicle import VEHICLE
 from runtime.errors import ConfigError
 from runtime.files import write_new_secret
@@ -82,15 +86,17 @@ def bundles(vehicle_ids, gcs_address: tuple[str, int] | None = None,
     """{bundle: {file name: text}}: new secrets for the fleet ``vehicle_ids`` (module doc).
     ``gcs_address`` (host, port): where the vehicles send to the ground station."""
     ids = sorted(vehicle_ids)
-    passwords = new_passwords(ids)
+    passwords, zids = new_passwords(ids), new_zids(ids)
     gcs = new_passphrase_text()
     out = {"shore": {DICTIONARY: dictionary_text(passwords),
-                     "router.cred": credential_text("router", passwords)}}
+                     "router.cred": credential_text("router", passwords),
+                     **{f"{u}{ZID}": zid_text(u, zids) for u in zids}}}
     for i in ids:
-        out[f"vehicle-{i}"] = {f"vehicle-{i}.cred": credential_text(f"vehicle-{i}", passwords),
-                               f"plant-{i}.cred": credential_text(f"plant-{i}", passwords),
-                               COMPANION_KEY.replace(VEHICLE, str(i)): new_key_text(),
-                               GCS_KEY: gcs}
+        v, p = f"vehicle-{i}", f"plant-{i}"
+        out[v] = {f"{v}.cred": credential_text(v, passwords), f"{v}{ZID}": zid_text(v, zids),
+                  f"{p}.cred": credential_text(p, passwords), f"{p}{ZID}": zid_text(p, zids),
+                  COMPANION_KEY.replace(VEHICLE, str(i)): new_key_text(),
+                  GCS_KEY: gcs}
     out["gcs"] = {GCS_KEY: gcs}
     if gcs_address is not None:
         host, port = gcs_address

@@ -10,10 +10,15 @@ KEYS_HELP = """\
 Make the secrets of a field deployment of the scenario's fleet, one bundle per host,
 under DIR (files 0600, directories 0700; passwords and keys from Python's secrets):
 
-  DIR/shore/        users.txt, router.cred                        the router's host
-  DIR/vehicle-<i>/  vehicle-<i>.cred, plant-<i>.cred,             vehicle i's host
+  DIR/shore/        users.txt, router.cred, every <user>.zid      the router's host
+  DIR/vehicle-<i>/  vehicle-<i>.cred, vehicle-<i>.zid,            vehicle i's host
+                    plant-<i>.cred, plant-<i>.zid,
                     vehicle-<i>-companion.key, gcs.key
   DIR/gcs/          gcs.key, signing.keys (with endpoints.gcs)    the ground station
+
+A <user>.zid is that process's Zenoh id: the router lets a user in only with its
+password and its id, and only one session per id at a time (a second one, while
+the first is connected, is refused).
 
 Copy each bundle to keys/ next to the scenario on its host (a boat's bundle holds
 no other boat's credential or key); then the same scenario lines work on every host:

@@ -113,6 +113,7 @@ FILES = {
     "test_vehicle_gcs.py": MULTI,         # realtime runs with a GCS
     "test_zenoh_auth.py": MULTI,          # Zenoh sessions with credentials
     "test_zenoh_bus.py": MULTI,           # Zenoh sessions
+    "test_identity.py": MULTI,            # Zenoh sessions bound to their ids, a router process
     "test_rejoin.py": MULTI,              # a realtime fleet of standalone nodes, one restarted
 }
 TESTS = {
@@ -149,6 +150,9 @@ TESTS = {
     ("test_zenoh_bus.py", "test_config_rejects_bad_arguments"): UNIT,
     ("test_zenoh_bus.py", "test_config_accepts_ipv6_and_hostnames"): UNIT,
     ("test_zenoh_bus.py", "test_keys_and_id_validation"): UNIT,         # refused before opening
+    ("test_identity.py", "test_a_garbage_zid_file_is_a_clear_error_naming_it"): UNIT,
+    ("test_identity.py", "test_a_node_with_a_garbage_zid_file_exits_2_before_any_session"): UNIT,
+    ("test_identity.py", "test_a_node_without_its_zid_file_says_so"): UNIT,
 }
 # Fixtures that start processes or sessions, or are slow: every test using one is multiprocess.
 NOT_UNIT_FIXTURES = {
@@ -158,6 +162,7 @@ NOT_UNIT_FIXTURES = {
     "realtime_run",     # test_vehicle_gcs.py: cpf run --mode realtime
     "links",            # test_zenoh_bus.py: Zenoh router and clients
     "star",             # test_zenoh_auth.py: an authenticating Zenoh router
+    "bound_star",       # test_identity.py: the same, every client bound to its Zenoh id
 }
 # On the wall clock: whole files, and tests of files otherwise not.
 REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py",
@@ -172,6 +177,11 @@ REALTIME_TESTS = {
     ("test_sweep_dask.py", "test_unreachable_scheduler_is_a_clear_error_and_runs_nothing"),
     ("test_vehicle_failsafe.py", "test_killed_autopilot_leaves_its_vehicle_in_hold"),
     ("test_zenoh_auth.py", "test_no_or_wrong_credentials_cannot_connect"),   # connect timeouts
+    ("test_identity.py", "test_a_second_session_of_a_connected_vehicle_is_refused_and_it_goes_on_publishing"),
+    ("test_identity.py", "test_a_stolen_bundle_speaks_for_its_vehicle_only_while_it_is_away"),
+    ("test_identity.py", "test_a_vehicle_killed_and_started_again_is_let_in_at_once"),  # < 3 s
+    ("test_identity.py", "test_a_silent_link_holds_its_zid_until_the_lease_expires"),   # a lease
+    ("test_identity.py", "test_the_transport_managers_trace_names_a_refused_second_session"),
     ("test_keys.py", "test_a_router_with_the_shore_bundle_lets_in_a_boat_and_logs_a_refused_session"),
     ("test_zenoh_bus.py", "test_client_started_before_router_connects_when_it_comes_up"),
     ("test_zenoh_bus.py", "test_client_whose_router_never_comes_up_fails_in_bounded_time"),

@@ -21,7 +21,7 @@ import pytest
 from comms.key_bundles import SETTINGS, scenario_lines
 from comms.link_signing import check_key_files, key_path, link_signing
 from comms.mavlink_signing import load_key
-from comms.zenoh_auth import check_credentials, dictionary_users
+from comms.zenoh_auth import check_credentials, dictionary_users, zid
 from conftest import PAPER, ROOT
 from cpf.cli import main
 from runtime.config import load_scenario
@@ -57,9 +57,12 @@ def made(tmp_path, capsys):
 
 
 def secrets_of(bundle: Path) -> set[str]:
-    """Every password and key text in a bundle."""
+    """Every password and key text in a bundle (not its Zenoh ids: a zid is sent in the
+    clear as a session opens, and the router's log names it)."""
     out = set()
     for f in bundle.iterdir():
+        if f.suffix == ".zid":
+            continue
         for line in f.read_text().splitlines():
             out.add(line.rpartition(":")[2] if f.suffix in (".cred", ".txt") else line.split()[-1])
     return out
@@ -79,10 +82,13 @@ def test_each_host_gets_its_own_bundle_private_and_nothing_secret_is_printed(mad
     out, printed = made
     assert sorted(p.name for p in out.iterdir()) == ["gcs", "shore", "vehicle-1", "vehicle-2",
                                                       "vehicle-3"]
-    assert sorted(p.name for p in (out / "shore").iterdir()) == ["router.cred", "users.txt"]
+    clients = [f"{r}-{i}" for i in IDS for r in ("vehicle", "plant")]
+    assert sorted(p.name for p in (out / "shore").iterdir()) == sorted(
+        ["router.cred", "users.txt"] + [f"{u}.zid" for u in clients])
     for i in IDS:
         assert sorted(p.name for p in (out / f"vehicle-{i}").iterdir()) == sorted(
-            [f"vehicle-{i}.cred", f"plant-{i}.cred", f"vehicle-{i}-companion.key", "gcs.key"])
+            [f"vehicle-{i}.cred", f"plant-{i}.cred", f"vehicle-{i}.zid", f"plant-{i}.zid",
+             f"vehicle-{i}-companion.key", "gcs.key"])
     assert sorted(p.name for p in (out / "gcs").iterdir()) == ["gcs.key", "signing.keys"]
     for path in [out, *out.rglob("*")]:
         mode = stat.S_IMODE(path.lstat().st_mode)
@@ -94,6 +100,13 @@ def test_each_host_gets_its_own_bundle_private_and_nothing_secret_is_printed(mad
         for user in (f"vehicle-{i}", f"plant-{i}"):
             name, password = (out / f"vehicle-{i}" / f"{user}.cred").read_text().strip().split(":")
             assert name == user and password == dictionary[user] and len(password) == 32
+    # each client process's Zenoh id: its own, the same in its boat's bundle and the shore's
+    zids = {u: zid(out / "shore", u) for u in clients}
+    assert len(set(zids.values())) == len(clients)
+    for i in IDS:
+        for user in (f"vehicle-{i}", f"plant-{i}"):
+            assert zid(out / f"vehicle-{i}", user) == zids[user]
+    assert zid(out / "shore", "router") is None
     companion = {i: (out / f"vehicle-{i}" / f"vehicle-{i}-companion.key").read_text().strip()
                  for i in IDS}
     assert len(set(companion.values())) == 3
@@ -249,6 +262,9 @@ def test_an_out_that_is_a_file_or_in_a_read_only_place_is_a_clear_error(tmp_path
         assert sorted(os.listdir(place.parent if not place.exists() else place)) == before
 
 
+HALF_WAY = 8 + 6 + 3   # shore: users.txt, router.cred, 6 zids; a boat: 6 files
+
+
 @pytest.mark.parametrize("existing", [True, False])
 @pytest.mark.parametrize("failure", ["ENOSPC", "SIGINT"])
 def test_a_run_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch, capsys, failure, existing):
@@ -257,7 +273,7 @@ def test_a_run_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch, capsys,
 
     def failing(path, text):
         calls.append(path)
-        if len(calls) == 5:          # the second boat's bundle, half written
+        if len(calls) == HALF_WAY:   # the second boat's bundle, half written
             raise OSError(errno.ENOSPC, "No space left on device") if failure == "ENOSPC" \
                 else KeyboardInterrupt()
         real(path, text)
@@ -268,7 +284,7 @@ def test_a_run_that_fails_half_way_leaves_nothing(tmp_path, monkeypatch, capsys,
     assert keys(out) == (2 if failure == "ENOSPC" else 130)
     if failure == "ENOSPC":
         assert "No space left on device" in capsys.readouterr().err
-    assert len(calls) == 5
+    assert len(calls) == HALF_WAY
     assert tree(out) == {} if existing else not out.exists()   # made by the run: removed
 
 
@@ -278,6 +294,7 @@ def test_keys_help_explains_the_layout_the_scenario_lines_and_mavproxy(capsys):
     assert done.value.code == 0
     text = capsys.readouterr().out
     for words in ("DIR/shore/", "DIR/vehicle-<i>/", "DIR/gcs/", "keys/ next to the scenario",
+                  "every <user>.zid", "vehicle-<i>.zid", "only one session per id",
                   'credentials_dir = "keys"', "keys/vehicle-{vehicle}-companion.key",
                   "signing key", "--single-host", "ever overwritten"):
         assert words in " ".join(text.split()) or words in text, words
@@ -355,4 +372,6 @@ def test_a_router_with_the_shore_bundle_lets_in_a_boat_and_logs_a_refused_sessio
     assert proc.returncode == 0, printed
     assert "GOT 1 hello" in printed
     assert "Invalid password" in printed       # the reason; Zenoh 1.10 does not name the user
+    assert "warning" not in printed            # every client bound to its Zenoh id
+    assert f"accepted from {zid(out / 'vehicle-1', 'vehicle-1')}" in printed   # the boat's own
     assert not any(s in printed for s in set().union(*(secrets_of(b) for b in out.iterdir())))

@@ -1,5 +1,6 @@
 """Every Zenoh session authenticates (user/password) and the router's
-access control lets vehicle i put only on tx/<i> and read only rx/<i>."""
+access control lets vehicle i put only on tx/<i> and read only rx/<i> (one session per
+identity: tests/test_identity.py)."""
 from __future__ import annotations
 
 import time
@@ -46,17 +47,20 @@ def test_a_vehicle_puts_only_on_its_tx_and_reads_only_its_rx(star):
     router, ep, cred = star
     v1 = VehicleLink(FLEET, 1, [ep], auth=client_auth(cred, "vehicle-1"))
     v2 = VehicleLink(FLEET, 2, [ep], auth=client_auth(cred, "vehicle-2"))
-    # vehicle 1's credentials used as vehicle 2 (its publisher is on tx/2, its subscriber on rx/2)
-    impostor = VehicleLink(FLEET, 2, [ep], auth=client_auth(cred, "vehicle-1"))
-    raw_cfg = zenoh_config("client", connect=[ep], auth=client_auth(cred, "vehicle-1"))
-    raw = zenoh.open(raw_cfg)
+    # vehicle 1's password used as vehicle 2 (its publisher is on tx/2, its subscriber on
+    # rx/2), under a Zenoh id of its own: vehicle 1's is taken by v1
+    password = {"transport/auth/usrpwd": client_auth(cred, "vehicle-1")["transport/auth/usrpwd"]}
+    impostor = VehicleLink(FLEET, 2, [ep], auth=password)
+    raw = zenoh.open(zenoh_config("client", connect=[ep], auth=password))
+    own = v1._session           # vehicle 1's own session, its own identity: no more than v1
     try:
         assert router.wait_vehicles(10.0, [1, 2])
         time.sleep(0.3)
         v1.send(b"genuine-1")
         impostor.send(b"forged-as-2")
-        raw.put(tx_key(FLEET, 2), b"raw-forged-as-2")
-        raw.put(rx_key(FLEET, 2), b"straight-to-rx-2")      # bypassing the router
+        for session in (raw, own):
+            session.put(tx_key(FLEET, 2), b"raw-forged-as-2")
+            session.put(rx_key(FLEET, 2), b"straight-to-rx-2")      # bypassing the router
         got = _drain(router)
         assert got == [(1, b"genuine-1")]
         assert router.dropped == {}   # denied at the router's ingress: seen, so counted, nowhere
@@ -91,3 +95,19 @@ def test_generated_credentials_are_private_and_never_overwritten(tmp_path):
             assert p.stat().st_mode & 0o077 == 0
     with pytest.raises(Exception):
         router_auth(tmp_path / "missing", FLEET, [1, 2])
+
+
+def test_generated_credentials_give_each_client_its_own_zid_and_the_acl_binds_it(tmp_path):
+    from comms.zenoh_auth import access_control, client_users, zid
+    generate(tmp_path / "c", [1, 2])
+    zids = {u: zid(tmp_path / "c", u) for u in client_users([1, 2])}
+    assert sorted(zids) == ["plant-1", "plant-2", "vehicle-1", "vehicle-2"]
+    assert len(set(zids.values())) == 4
+    assert all(len(z) == 32 and z[0] != "0" and int(z, 16) for z in zids.values())
+    assert zid(tmp_path / "c", "router") is None                 # the router needs none
+    assert client_auth(tmp_path / "c", "vehicle-1")["id"] == zids["vehicle-1"]
+    acl = access_control(FLEET, [1, 2], {"vehicle-1": zids["vehicle-1"]})
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    assert subjects["vehicle-1"] == {"id": "vehicle-1", "usernames": ["vehicle-1"],
+                                     "zids": [zids["vehicle-1"]]}
+    assert subjects["vehicle-2"] == {"id": "vehicle-2", "usernames": ["vehicle-2"]}   # unbound

@@ -31,6 +31,7 @@ class Release(NamedTuple):
 
 
 READY_AHEAD_US = 10_000_000   # real time: how far a READY may run ahead of the router's clock
+SEQ_REGRESS = 8   # a sender's seq this far below its highest: another sender with its identity
 
 
 def _nothing() -> Release:
@@ -126,8 +127,11 @@ class RouterCore:
         if msg.sender != vehicle_id:
             self.rejected["sender_mismatch"] += 1
         elif msg.kind in (STATE, ACK):
-            if msg.seq > self.last_seq.get(vehicle_id, 0):
+            last = self.last_seq.get(vehicle_id, 0)
+            if msg.seq > last:
                 self.last_seq[vehicle_id] = msg.seq
+            elif msg.seq < last - SEQ_REGRESS:   # numbers gone back: two senders, one identity?
+                self.rejected["seq_regress"] += 1   # (counted; the channel still carries it)
             args = (msg.sender, msg.seq, msg.kind, round(msg.t_send * 1e6), payload, now_us, msg.dst)
             if self.positions_needed and now_us is None:
                 self.deferred.append(args)

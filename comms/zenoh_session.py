@@ -38,7 +38,11 @@ _RELIABILITY = zenoh.Reliability.RELIABLE
 #: accepted ("New transport link accepted from <zid> ...: ... dst: tcp/<address>").
 #: Nothing per message. ``RUST_LOG`` is ignored here: with it at DEBUG for every
 #: target, Zenoh logs its whole configuration, the router's password included.
-REFUSALS_LOG = "zenoh_transport::unicast::establishment::accept=debug"
+# a refused login (its reason), an accepted session (its address), and a refused second
+# session of an identity already connected (the transport manager's TRACE): a few lines
+# per connection attempt, none per message, no password
+REFUSALS_LOG = ("zenoh_transport::unicast::establishment::accept=debug,"
+                "zenoh_transport::unicast::manager=trace")
 
 
 def log_refused_sessions() -> None:
@@ -100,7 +104,8 @@ def _open_client(connect_endpoints, connect_timeout_s: float, who: str,
     """A client session to the router, retried for ``connect_timeout_s``."""
     eps = _endpoints(connect_endpoints, "connect", for_connect=True)
     cfg = zenoh_config("client", connect=eps, connect_timeout_s=connect_timeout_s, auth=auth)
-    hint = " (or it refused this session's credentials)" if auth else ""
+    hint = (" (or it refused this session: wrong credentials, or a session with this "
+            "identity is already connected)") if auth else ""
     return open_session(cfg, f"{who}: no router reachable at {eps} within "
                              f"{connect_timeout_s:g} s{hint}")
 

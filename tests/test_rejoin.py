@@ -224,3 +224,14 @@ def test_the_restarted_vehicle_is_continuous_in_the_collected_run(rejoin_run, tm
     gaps = np.diff(t)
     assert 3.0 < gaps.max() < 8.0                        # the restart's gap, once
     assert (gaps[gaps < 3.0] < 0.25).all()
+
+
+def test_a_whole_realtime_field_run_is_collected(router_restart_run, tmp_path):
+    """Every node's rows are whole (the router's restart leaves them so): cpf collect of
+    a real-time run (its nodes' mission-time statistics) completes."""
+    from cpf.cli import main
+    run_dir, _ = router_restart_run
+    out = tmp_path / "collected"
+    assert main(["collect", str(run_dir), "--out", str(out), "--no-plots"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["mode"] == "realtime" and metrics["sim_time_s"] == pytest.approx(DURATION_S)

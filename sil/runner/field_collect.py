@@ -307,9 +307,11 @@ def _node_issues(nodes: dict, cursors: dict, source: dict, n_ticks: int,
 
 
 def _mode(stats: dict) -> str:
-    """How the nodes kept time: an autopilot's clock counters exist in lockstep only."""
+    """How the nodes kept time: an autopilot's clock counters hold its lockstep socket's
+    rejections in lockstep, its mission time in real time (None: before the mission time)."""
     clocks = [st["clock"] for name, st in stats.items() if name.startswith("autopilot")
               and "clock" in st]
     if not clocks:
         return "field"
-    return "lockstep" if any(isinstance(c, dict) for c in clocks) else "realtime"
+    return "lockstep" if any(isinstance(c, dict) and "rejected" in c for c in clocks) \
+        else "realtime"

@@ -26,10 +26,10 @@ from autopilot.profiles import side_for
 from autopilot.build import autopilot_node
 from autopilot.step import AutopilotStep
 from autopilot.timing import RESEND_READY_S, LockstepTime, RealtimeTime
-from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
+from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES, PLANT_COMPONENT
 from comms.mavlink_port import MavlinkPort
 from comms.link_signing import link_signing
-from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, VehicleCodec
+from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, MODE_FLAG_ARMED, VehicleCodec
 from comms.messages import CLOCK, HELLO, LOST, STOP, GammaMessage, encode
 from comms.mission_time import HELLO_EVERY_S
 from comms.zenoh_auth import node_auth
@@ -103,6 +103,9 @@ class AutopilotProcess(Node):
         self.last_setpoint = b""
         self.counts = {"resends": 0, "ready_resends": 0, "skipped_ticks": 0,
                        "measurements_before_start": 0}
+        self.vehicle_restarted = False   # real time: its measurements back at t = 0, disarmed
+        self.vehicle_restarts = 0
+        self.taking_back = False
         # lockstep: where the wall time went (waits for the router and for the plant, own work)
         self.time_split = {"release_s": 0.0, "measurement_s": 0.0, "compute_s": 0.0}
 
@@ -138,8 +141,35 @@ class AutopilotProcess(Node):
             return bool(signals)
         for s in signals:
             if isinstance(s, Measurement):
+                if s.t_us == 0 and self.last_k > 0:   # the vehicle's clock back at t = 0
+                    self.vehicle_restarted = self.vehicle_disarmed() and not self.taking_back
+                elif s.t_us > 0:
+                    self.taking_back = False          # its clock set: t = 0 is news again
                 self.intake.offer(s, max_tick, self.measurements)
         return bool(signals)
+
+    def vehicle_disarmed(self) -> bool:
+        hb = self.port.receiver.last_heartbeat
+        return hb is not None and hb.component_id == PLANT_COMPONENT and \
+            not hb.base_mode & MODE_FLAG_ARMED
+
+    def take_back_vehicle(self) -> None:
+        """Real time: the vehicle restarted (a flight controller's reboot: disarmed, its
+        clock at t = 0) while this autopilot went on: bring it up again (mission, arming,
+        GUIDED) and set its clock to the mission's tick (a first setpoint stamped then),
+        as for a late start; the coordination state goes on as it was."""
+        print(f"autopilot {self.vid}: the vehicle restarted (disarmed, its clock at 0): "
+              "bringing it up again", flush=True)
+        self.vehicle_restarted = False
+        self.taking_back = True   # its t = 0 measurements still queued are not a new restart
+        self.vehicle_restarts += 1
+        self.port.receiver.keep = companion.KEEP | self.side.keep   # acks and texts again
+        self.bring_up()
+        k0 = self.timing.mission.tick_at(time.time())
+        self.port.now_us = k0 * self.dt_us
+        self.port.send(self.port.codec.encode_setpoint(Setpoint(k0 * self.dt_us, 0.0, 0.0), self.vid))
+        self.measurements.clear()
+        self.last_k = max(self.last_k, k0)
 
     def released(self, k: int) -> bool:
         """Lockstep: RELEASE(k) and every payload it counts are in."""
@@ -267,9 +297,15 @@ class AutopilotProcess(Node):
         skipped ticks, counted), with everything the bus has."""
         if self.last_k >= self.n_ticks - 1 or self.stop_requested:
             return None
+        def poll() -> bool:
+            got = self.drain_mavlink(0.5)
+            if self.vehicle_restarted:
+                self.take_back_vehicle()
+                return True
+            return got
+        self.wait("measurement from the plant",
+                  lambda: any(t > self.last_k for t in self.measurements), poll)
         last = self.last_k
-        self.wait("measurement from the plant", lambda: any(t > last for t in self.measurements),
-                  lambda: self.drain_mavlink(0.5))
         k = max(self.measurements)
         self.measurements = {k: self.measurements[k]}
         self.drain_bus(0.0)
@@ -292,7 +328,8 @@ class AutopilotProcess(Node):
     def report(self, loop: dict | None, ended: str) -> None:
         if loop is not None:
             loop = dict(loop, **self.timing.loop_extra(self.time_split))
-        stats = {"ended": ended, "broadcasts": self.node.broadcasts, "counts": self.counts,
+        stats = {"ended": ended, "broadcasts": self.node.broadcasts,
+                 "counts": dict(self.counts, vehicle_restarts=self.vehicle_restarts),
                  "arrival_tick": self.intake.arrival,
                  "measurement_drops": self.intake.measurement_drops,
                  "loop_wall_s": (loop or {}).get("wall_s"),

@@ -5,7 +5,8 @@ router killed and started again takes the mission up.
 Two runs of about 40 s of wall time each: (1) autopilot 3 comes up 3 s after the others
 (the router waits for it: tick 0 is one instant for all), autopilot 2 is SIGKILLed at
 mission time ~8 s and started again ~4 s later; (2) the router is SIGKILLed at ~8 s and
-started again ~4 s later.
+started again ~4 s later, and vehicle 3's plant (its flight controller) is SIGKILLed at
+~16 s and started again 2 s later.
 """
 from __future__ import annotations
 
@@ -109,6 +110,10 @@ def router_restart_run(tmp_path_factory):
         assert fleet.kill("router") == -signal.SIGKILL
         time.sleep(4.0)
         fleet.start("router-b", "router")
+        time.sleep(max(0.0, t_start + 16.0 - time.time()))
+        assert fleet.kill("plant-3") == -signal.SIGKILL     # vehicle 3's flight controller
+        time.sleep(2.0)
+        fleet.start("plant-3b", "plant", "--vehicle", "3")  # reboots
         codes = fleet.wait()
     finally:
         fleet.stop()
@@ -226,12 +231,31 @@ def test_the_restarted_vehicle_is_continuous_in_the_collected_run(rejoin_run, tm
     assert (gaps[gaps < 3.0] < 0.25).all()
 
 
-def test_a_whole_realtime_field_run_is_collected(router_restart_run, tmp_path):
-    """Every node's rows are whole (the router's restart leaves them so): cpf collect of
-    a real-time run (its nodes' mission-time statistics) completes."""
+def test_a_realtime_field_run_is_collected(router_restart_run, tmp_path):
+    """cpf collect of a real-time run (its nodes' mission-time statistics): the router's
+    restart leaves every row; the plant's reboot leaves a gap, named."""
     from cpf.cli import main
     run_dir, _ = router_restart_run
     out = tmp_path / "collected"
     assert main(["collect", str(run_dir), "--out", str(out), "--no-plots"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["mode"] == "realtime" and metrics["sim_time_s"] == pytest.approx(DURATION_S)
+    assert metrics["mode"] == "realtime" and metrics["status"].startswith("partial: plant-3 has no rows")
+    assert DURATION_S - 6.0 < metrics["sim_time_s"] < DURATION_S   # the gap's ticks are not in it
+
+
+def test_a_rebooted_vehicle_is_brought_up_again_and_rejoins_the_mission(router_restart_run):
+    """Vehicle 3's flight controller rebooted (disarmed, its clock at t = 0): its autopilot
+    notices, brings it up again, sets its clock to the mission's tick; it runs to the end."""
+    run_dir, codes = router_restart_run
+    assert codes["plant-3b"] == 0 and codes["autopilot-3"] == 0
+    assert "the vehicle restarted" in (run_dir / "autopilot-3.log").read_text()
+    assert "joining the mission under way" in (run_dir / "plant-3b.log").read_text()
+    stats = json.loads((run_dir / "raw" / "autopilot-3.json").read_text())
+    assert stats["counts"]["vehicle_restarts"] == 1
+    plant = json.loads((run_dir / "raw" / "plant-3.json").read_text())
+    assert [e["kind"] for e in plant["events"] if e["kind"] in ("armed", "mode")] == ["armed", "mode"]
+    assert not [e for e in plant["events"] if e["kind"] == "failsafe"]
+    truth = _rows(run_dir, "plant-3")
+    assert truth[-1, 0] == 299 and np.all(np.diff(truth[:, 0]) >= 1)   # rows go on after the gap
+    rows = _rows(run_dir, "autopilot-3")
+    assert rows[-1, 0] == 299

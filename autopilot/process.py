@@ -21,17 +21,16 @@ from __future__ import annotations
 
 import time
 
-from autopilot import companion
+from autopilot import companion, joining
 from autopilot.profiles import side_for
 from autopilot.build import autopilot_node
 from autopilot.step import AutopilotStep
 from autopilot.timing import RESEND_READY_S, LockstepTime, RealtimeTime
-from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES, PLANT_COMPONENT
+from comms.mavlink_codec import AUTOPILOT_COMPONENT, MAV_TYPES
 from comms.mavlink_port import MavlinkPort
 from comms.link_signing import link_signing
-from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, MODE_FLAG_ARMED, VehicleCodec
-from comms.messages import CLOCK, HELLO, LOST, STOP, GammaMessage, encode
-from comms.mission_time import HELLO_EVERY_S
+from comms.mavlink_vehicle import CMD_ARM_DISARM, CMD_SHUTDOWN, VehicleCodec
+from comms.messages import CLOCK, LOST, STOP, GammaMessage, encode
 from comms.zenoh_auth import node_auth
 from comms.zenoh_bus import VehicleLink
 from runtime.config import LoadedScenario
@@ -142,34 +141,11 @@ class AutopilotProcess(Node):
         for s in signals:
             if isinstance(s, Measurement):
                 if s.t_us == 0 and self.last_k > 0:   # the vehicle's clock back at t = 0
-                    self.vehicle_restarted = self.vehicle_disarmed() and not self.taking_back
+                    self.vehicle_restarted = joining.vehicle_disarmed(self) and not self.taking_back
                 elif s.t_us > 0:
                     self.taking_back = False          # its clock set: t = 0 is news again
                 self.intake.offer(s, max_tick, self.measurements)
         return bool(signals)
-
-    def vehicle_disarmed(self) -> bool:
-        hb = self.port.receiver.last_heartbeat
-        return hb is not None and hb.component_id == PLANT_COMPONENT and \
-            not hb.base_mode & MODE_FLAG_ARMED
-
-    def take_back_vehicle(self) -> None:
-        """Real time: the vehicle restarted (a flight controller's reboot: disarmed, its
-        clock at t = 0) while this autopilot went on: bring it up again (mission, arming,
-        GUIDED) and set its clock to the mission's tick (a first setpoint stamped then),
-        as for a late start; the coordination state goes on as it was."""
-        print(f"autopilot {self.vid}: the vehicle restarted (disarmed, its clock at 0): "
-              "bringing it up again", flush=True)
-        self.vehicle_restarted = False
-        self.taking_back = True   # its t = 0 measurements still queued are not a new restart
-        self.vehicle_restarts += 1
-        self.port.receiver.keep = companion.KEEP | self.side.keep   # acks and texts again
-        self.bring_up()
-        k0 = self.timing.mission.tick_at(time.time())
-        self.port.now_us = k0 * self.dt_us
-        self.port.send(self.port.codec.encode_setpoint(Setpoint(k0 * self.dt_us, 0.0, 0.0), self.vid))
-        self.measurements.clear()
-        self.last_k = max(self.last_k, k0)
 
     def released(self, k: int) -> bool:
         """Lockstep: RELEASE(k) and every payload it counts are in."""
@@ -241,56 +217,11 @@ class AutopilotProcess(Node):
         return got
 
     def begin_realtime(self) -> None:
-        """The mission time first (``join_mission``); then, joining a mission under way
-        with the vehicle still at its t = 0 (a late bring-up), its clock is set to the
-        mission's tick (a setpoint stamped then, holding still) so that it ticks with the
-        fleet; a vehicle already running (this autopilot restarted) is taken as it is."""
-        k0 = self.join_mission()
-        self.wait("measurement from the plant", lambda: bool(self.measurements),
-                  lambda: self.drain_mavlink(0.2))
-        if k0 > 0 and max(self.measurements) == 0:
-            self.port.now_us = k0 * self.dt_us
-            self.port.send(self.port.codec.encode_setpoint(Setpoint(k0 * self.dt_us, 0.0, 0.0),
-                                                           self.vid))
-            self.measurements.clear()
-            self.last_k = k0
-        else:   # the first tick is the newest measurement's: none skipped before it
-            self.last_k = max(self.measurements) - 1
+        """The mission time, and the vehicle's clock set to it if need be (autopilot/joining.py)."""
+        joining.begin_realtime(self)
 
     def join_mission(self) -> int:
-        """Real time: HELLO to the router (with a HEARTBEAT to the vehicle, which waits
-        for its companion meanwhile) every HELLO_EVERY_S until a CLOCK gives the mission
-        epoch, then sleep until it; the mission's tick now (0 unless joining late)."""
-        mission = self.timing.mission
-        hello = encode(GammaMessage(self.vid, 0, 0.0, 0.0, HELLO))
-        last = [-HELLO_EVERY_S]
-
-        def poll() -> bool:
-            if time.monotonic() - last[0] >= HELLO_EVERY_S:
-                last[0] = time.monotonic()
-                self.bus.send(hello)
-                self.port.send(self.heartbeat_packet())
-            self.drain_mavlink(0.0)
-            return self.drain_bus(0.1)
-        self.drain_bus(0.0)      # what queued during the bring-up (stale for offsets)
-        mission.measuring = True
-        try:   # a CLOCK that answers this HELLO (the epoch, and a fresh offset)
-            self.wait("mission time (a CLOCK) from the router",
-                      lambda: mission.epoch is not None and mission.offsets, poll)
-        finally:
-            mission.measuring = False
-        ahead = mission.epoch - time.time()
-        if ahead > self.stall_s:
-            raise Stalled(f"autopilot {self.vid}: the mission epoch is {ahead:.0f} s ahead of this "
-                          "host's clock: are the hosts' clocks synchronised (NTP)?")
-        if ahead > 0:
-            time.sleep(ahead)
-        k0 = mission.tick_at(time.time())
-        offsets = mission.stats()
-        print(f"autopilot {self.vid}: mission time " + (f"under way: joining at tick {k0}"
-              if k0 else "0 now") + f" (clock offset to the router, latency included: "
-              f"{offsets['offset_min_ms']:g} ms)", flush=True)
-        return k0
+        return joining.join_mission(self)
 
     def next_tick(self) -> int | None:
         """Real time: the newest measurement newer than the last tick's (older ones are
@@ -300,7 +231,7 @@ class AutopilotProcess(Node):
         def poll() -> bool:
             got = self.drain_mavlink(0.5)
             if self.vehicle_restarted:
-                self.take_back_vehicle()
+                joining.take_back_vehicle(self)
                 return True
             return got
         self.wait("measurement from the plant",
@@ -368,27 +299,12 @@ class AutopilotProcess(Node):
         self.estimates.extend((k, nb, own, other) for nb, own, other in self.node.estimates)
         if k % self.hb_every == 0:
             self.port.send(self.heartbeat_packet())
-            self.say_router_news(k)
+            joining.say_router_news(self, k)
         if k % self.tel_every == 0:
             out = self.port.send if self.to_vehicle_gcs else self.port.report
             for name, idx in NAMED_VALUES:
                 out(codec.encode_named_float(meas.t_us, name, telemetry[idx]))
             out(codec.encode_named_float(meas.t_us, "bcasts", self.node.broadcasts))
-
-    def say_router_news(self, k: int) -> None:
-        """Real time: the router gone silent, or back, in this log and as a STATUSTEXT to
-        the vehicle (which forwards it to a ground station). Meanwhile the vehicle keeps
-        its failsafes and coordinates on its estimates (eq. 14): nothing else changes."""
-        news = self.timing.router_news()
-        if news is None:
-            return
-        t = k * self.dt_us * 1e-6
-        text = (f"router silent {self.timing.router_timeout_s:g} s: on estimates" if news == "silent"
-                else "router heard again")
-        print(f"autopilot {self.vid}: t = {t:g} s: {text}", flush=True)
-        for packet in self.port.codec.statustext("warning" if news == "silent" else "info",
-                                                 f"CPF {text}"):
-            self.port.send(packet)
 
     def ready(self, k: int) -> None:
         """Progress to the router (lockstep: READY on the clock; real time: on Zenoh);

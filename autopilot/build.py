@@ -8,6 +8,7 @@ from autopilot.core.kalman_observer import KalmanTuning
 from autopilot.core.observer import ObserverGains, SwayModel
 from autopilot.core.outer_loop import OuterLoopGains
 from autopilot.core.paths import CompositePath, ConstantSpeed, LanePath
+from autopilot.core.surge_model import SurgeResponse, top_speed
 from autopilot.node import AutopilotConfig, AutopilotNode
 from runtime.config import LoadedScenario, Scenario
 
@@ -40,6 +41,37 @@ def kalman_tuning(scn: Scenario) -> KalmanTuning | None:
                         ob.kalman_current0_mps)
 
 
+def surge_response(loaded: LoadedScenario, vehicle_id: int) -> SurgeResponse | None:
+    """The speed response vehicle ``vehicle_id``'s observer predicts its surge with, or
+    None: its measured surge (docs/observers.md, "Without a water-speed sensor").
+
+    Used when observer.surge_input = "model" (every vehicle), or for a stock boat with
+    ardupilot.water_speed = "model". Each value is the vehicle's own
+    (vehicles[].surge_response) where given, else observer.surge_*'s; an absent cap is
+    the vehicle model's top speed (its tau_u_max against its surge damping) and for a
+    stock boat WP_SPEED (ardupilot.face_wp_speed_mps), whichever is lower."""
+    scn = loaded.scenario
+    vehicle = next(v for v in scn.vehicles if v.id == vehicle_id)
+    stock = vehicle.profile == "ardupilot"
+    ob = scn.observer
+    if not (ob.surge_input == "model" or (stock and scn.ardupilot.water_speed == "model")):
+        return None
+    own = vehicle.surge_response
+
+    def pick(name: str, default):
+        mine = None if own is None else getattr(own, name)
+        return mine if mine is not None else default
+
+    cap = pick("cap_mps", ob.surge_cap_mps)
+    if cap is None:
+        model = loaded.models[vehicle_id]
+        cap = top_speed(model.X_u, model.X_uu, model.tau_u_max)
+        if stock:
+            cap = min(cap, scn.ardupilot.face_wp_speed_mps)
+    return SurgeResponse(pick("time_constant_s", ob.surge_time_constant_s),
+                         pick("gain", ob.surge_gain), cap)
+
+
 def autopilot_config(loaded: LoadedScenario, vehicle_id: int) -> AutopilotConfig:
     scn = loaded.scenario
     vehicle = next(v for v in scn.vehicles if v.id == vehicle_id)
@@ -63,6 +95,7 @@ def autopilot_config(loaded: LoadedScenario, vehicle_id: int) -> AutopilotConfig
         dt_us=control_period_us(scn),
         kalman=kalman_tuning(scn),
         control_position=ob.control_position,
+        surge_response=surge_response(loaded, vehicle_id),
     )
 
 

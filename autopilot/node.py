@@ -6,13 +6,15 @@ One ``step`` per control tick at the measurement's sim time t_k:
    measurement and the observer state at t_k; this is the setpoint of tick k,
 3. advance observer (eq. 6), gamma (eq. 7 or 10) and estimators (eq. 14) to t_k+1,
    (with the Kalman observer, its update with the measurement at t_k comes first,
-   before step 2, and its prediction to t_k+1 here),
+   before step 2, and its prediction to t_k+1 here; with a surge model, the observer's
+   surge over [t_k, t_k+1] is the model's, driven by this tick's u_d),
 4. decide the broadcast of gamma(t_k+1), stamped t_k+1, so that with zero delay
    the neighbours apply it at t_k+1, exactly when the sender does.
 The node reads time only from the measurements it is given.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from autopilot.core.coordinator import CoordinationParams, Coordinator
@@ -23,6 +25,7 @@ from autopilot.core.outer_loop import (OuterLoopGains, gamma_accel_strategy2,
                                        gamma_rate_strategy1, position_error,
                                        speed_references)
 from autopilot.core.paths import LanePath
+from autopilot.core.surge_model import SurgeResponse, surge_step
 from comms.messages import ACK, JOINED, LOST, STATE, GammaMessage
 from runtime.signals import Measurement, Setpoint
 
@@ -42,6 +45,9 @@ class AutopilotConfig:
     dt_us: int                   # control period [us]
     kalman: KalmanTuning | None = None   # None: observer (6); else the Kalman filter
     control_position: str = "measured"   # or "estimate": e from the observer's position
+    # None: the observer's surge is the measured one (eq. 6 as the paper has it); else
+    # the surge predicted from the node's own u_d (autopilot/core/surge_model.py)
+    surge_response: SurgeResponse | None = None
 
 
 # resume(): the window around the undisturbed target, +-(30 m + 25 % of its travel)
@@ -74,6 +80,14 @@ class AutopilotNode:
         self.sent_stamp_us = -1   # stamp of the last gamma message sent
         self.broadcasts = 0
         self.estimates: list[tuple[int, float, float]] = []
+        # surge model (cfg.surge_response): its state u_hat at t_k [m/s], and whether this
+        # tick's setpoint reaches the vehicle (a stock boat's loop says, before the tick:
+        # False while a person has it or it is not in GUIDED). Not commanded, the surge
+        # model does not run: the observer takes the measured surge (a stock boat's
+        # ground-velocity estimate holds the along-heading current, docs/observers.md)
+        # and the model restarts from it once the setpoints reach the vehicle again.
+        self.surge_hat: float | None = None
+        self.commanding = True
 
     def on_message(self, msg: GammaMessage, t_now: float) -> None:
         c = self.coordinator
@@ -133,6 +147,8 @@ class AutopilotNode:
         if self.tick is not None and tick <= self.tick:
             raise ValueError(f"vehicle {cfg.vehicle_id}: tick {tick} after {self.tick}: "
                              "time must advance")
+        if self.tick is None or tick != self.tick + 1:
+            self.surge_hat = None    # first tick, or ticks not run: the vehicle went on alone
         self.tick = tick
         kf = self.kalman
         if self.est is None:
@@ -164,11 +180,12 @@ class AutopilotNode:
                      v_tilde, u_d, r_d, x_d, y_d, self.est[2], self.est[3],
                      self.est[4], int(self.sent_stamp_us == meas.t_us))
 
+        surge = self._surge(meas.surge_mps, u_d)
         if kf is None:
-            self.est = observer_step(self.est, x, y, psi, meas.surge_mps, meas.yaw_rate_rps,
+            self.est = observer_step(self.est, x, y, psi, surge, meas.yaw_rate_rps,
                                      cfg.observer, cfg.sway_model, self.dt)
         else:
-            self.est = kf.predict(psi, meas.surge_mps, meas.yaw_rate_rps)  # prior at t_k+1
+            self.est = kf.predict(psi, surge, meas.yaw_rate_rps)  # prior at t_k+1
         if cfg.strategy == 1:
             self.gamma += self.dt * gamma_rate_strategy1(v_bar, v_tilde)
         else:
@@ -180,3 +197,18 @@ class AutopilotNode:
         self.coordinator.advance(self.dt)
         outbox = self._outbox(meas.t_us + cfg.dt_us)
         return Setpoint(meas.t_us, u_d, r_d), outbox, telemetry
+
+    def _surge(self, measured: float, u_d: float) -> float:
+        """The observer's surge through the water over [t_k, t_k+1] [m/s]: the measured
+        one, or with a surge model its prediction under this tick's u_d (started from the
+        measured one at the first tick, after ticks not run and while not commanded)."""
+        resp = self.cfg.surge_response
+        if resp is None:
+            return measured
+        if not (self.commanding and math.isfinite(u_d)):
+            self.surge_hat = None
+            return measured
+        if self.surge_hat is None:   # (a non-finite sample never starts it: from rest)
+            self.surge_hat = measured if math.isfinite(measured) else 0.0
+        self.surge_hat, mean = surge_step(self.surge_hat, u_d, resp, self.dt)
+        return mean

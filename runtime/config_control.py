@@ -40,6 +40,25 @@ class ObserverCfg(Section):
     # the position the outer loop's error e uses: the measured one (the paper's laws)
     # or the observer's estimate (eq6: p_hat of (6a); kalman: the filtered position)
     control_position: Literal["measured", "estimate"] = "measured"
+    # The observer's surge through the water (docs/observers.md, "Without a water-speed
+    # sensor"): "measured", the vehicle's (our plant's ODOMETRY; a stock boat's as
+    # ardupilot.water_speed says, which selects "model" for it by itself); "model", the
+    # surge predicted from the node's own u_d by the boat's identified speed response
+    # (autopilot/core/surge_model.py), for every vehicle: our plant then stands in for
+    # a boat without a water-speed sensor, in any mode
+    surge_input: Literal["measured", "model"] = "measured"
+    # the speed response d u/dt = (sat(K u_d) - u) / T_u; a boat's own values, where
+    # identified (tools/identify_surge.py), go in vehicles[].surge_response. T_u [s]: our
+    # plant (Sirene-like model, default inner loop) identifies at 1.14 s; its mission
+    # results are the same for 0.8-1.5 s (docs/observers.md)
+    surge_time_constant_s: Annotated[float, Field(ge=0.01, le=60)] = 1.0
+    # K: the boat's steady surge per commanded m/s (its error goes straight into the
+    # current estimate: 1 % at 1.25 m/s is 0.0125 m/s)
+    surge_gain: Annotated[float, Field(ge=0.5, le=2)] = 1.0
+    # cap [m/s]: the highest surge the boat holds; absent: the vehicle model's top speed
+    # (tau_u_max against its damping), and for a stock boat also WP_SPEED
+    # (ardupilot.face_wp_speed_mps), whichever is lower
+    surge_cap_mps: Annotated[float, Field(gt=0, le=20)] | None = None
 
 
 class CoordinationCfg(Section):

@@ -68,6 +68,16 @@ class InitialCfg(Section):
     gamma_m: float = 0.0
 
 
+class SurgeResponseCfg(Section):
+    """One boat's identified speed response (tools/identify_surge.py prints this table),
+    used where its observer runs on the surge model (observer.surge_input = "model", or a
+    stock boat with ardupilot.water_speed = "model"); a key left out is observer.surge_*'s."""
+
+    time_constant_s: Annotated[float, Field(ge=0.01, le=60)] | None = None
+    gain: Annotated[float, Field(ge=0.5, le=2)] | None = None
+    cap_mps: Annotated[float, Field(gt=0, le=20)] | None = None
+
+
 class VehicleCfg(Section):
     # = MAVLink system id; 255 is the ground station's (sil/vehicle/links.py GCS_SYSTEM)
     id: VehicleId
@@ -83,6 +93,8 @@ class VehicleCfg(Section):
     # router's lockstep marks reach, at autopilot_host); "" = [endpoints]'
     plant_host: Host | Literal[""] = ""
     autopilot_host: Host | Literal[""] = ""
+    # its surge response where it differs from observer.surge_*'s (SurgeResponseCfg)
+    surge_response: SurgeResponseCfg | None = None
 
 
 class TopologyCfg(Section):

@@ -95,9 +95,14 @@ class ArdupilotCfg(Section):
 
     state_max_age_s: Annotated[float, Field(gt=0, le=10)] = 0.5
     stream_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
-    # "estimate": heading-projection of (ground velocity - current estimate);
-    # "measured": VFR_HUD.airspeed (a boat with a water-speed sensor)
-    water_speed: Literal["estimate", "measured"] = "estimate"
+    # where the observer's surge through the water comes from (docs/observers.md,
+    # "Without a water-speed sensor"): "model": predicted from the autopilot's own speed
+    # command by the boat's identified response (observer.surge_* and
+    # vehicles[].surge_response; the current is then observable on straight legs);
+    # "estimate": heading projection of (ground velocity - current estimate), whose
+    # along-heading current is observed only through turns (biased: kept as the
+    # contrast); "measured": VFR_HUD.airspeed (a boat with a water-speed sensor)
+    water_speed: Literal["model", "estimate", "measured"] = "model"
     bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
     face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
     face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0

@@ -93,6 +93,8 @@ FILES = {
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
     "test_station_keeping.py": UNIT,
+    "test_surge_model.py": UNIT,          # the observer without a water-speed sensor
+    "test_identify_surge.py": UNIT,       # tools/identify_surge.py on synthetic tlogs
     "test_keys.py": UNIT,                 # cpf keys in process; its router test is listed in TESTS
     "test_collect_inputs.py": UNIT,       # cpf collect of node directories made in process
     # mostly in process; the tests below that start a process are listed in TESTS
@@ -116,6 +118,7 @@ FILES = {
     "test_zenoh_auth.py": MULTI,          # Zenoh sessions with credentials
     "test_zenoh_bus.py": MULTI,           # Zenoh sessions
     "test_rejoin.py": MULTI,              # a realtime fleet of standalone nodes, one restarted
+    "test_stock_surge_model.py": MULTI,   # a realtime run of stock-boat faces on the surge model
 }
 TESTS = {
     ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
@@ -163,7 +166,7 @@ NOT_UNIT_FIXTURES = {
 }
 # On the wall clock: whole files, and tests of files otherwise not.
 REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py",
-                  "test_rejoin.py"}
+                  "test_rejoin.py", "test_stock_surge_model.py"}
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
     ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),

@@ -21,7 +21,12 @@ documented behaviour:
 
 Surge through the water: ``water_speed = "measured"`` takes VFR_HUD.airspeed (a boat
 with a water-speed sensor), "estimate" the heading projection of the ground velocity
-minus the current estimate (autopilot/core/observer.py:surge_from_ground_velocity).
+minus the current estimate (autopilot/core/observer.py:surge_from_ground_velocity),
+"model" (the default) has the node predict it from its own speed command with the
+boat's identified response (autopilot/core/surge_model.py; docs/observers.md, "Without
+a water-speed sensor"). The measurement then still carries the "estimate" value: the
+node starts its model from it and uses it while it does not command the boat (it says
+so in ``node.commanding``: a person has the boat, or it is not in GUIDED).
 
 Handover (a person switches the vehicle out of GUIDED, to HOLD or MANUAL, on a GCS):
 the autopilot stops commanding at once and says so (STATUSTEXT, NAMED_VALUE_FLOAT
@@ -103,7 +108,10 @@ class StockState:
 
     def measurement(self, t_us: int, vc_hat: tuple[float, float]) -> Measurement:
         """Scenario-frame pose, surge through the water and yaw rate (call when
-        ``why_not`` is None). ``vc_hat``: the observer's current estimate (N, E) [m/s]."""
+        ``why_not`` is None). ``vc_hat``: the observer's current estimate (N, E) [m/s].
+        The surge is VFR_HUD's ("measured") or the ground velocity's heading projection
+        less the current estimate ("estimate", and "model", whose node predicts its own
+        surge and takes this one only to start from and while not commanding)."""
         lpn = self.newest["LOCAL_POSITION_NED"].msg
         att = self.newest["ATTITUDE"].msg
         ox, oy = self.ekf_origin_xy
@@ -169,6 +177,7 @@ def run_stock(proc) -> dict:
             est = proc.node.est
             vc_hat = (est[2], est[3]) if est is not None else (0.0, 0.0)
             meas = proc.stock.measurement(k * proc.dt_us, vc_hat)
+            proc.node.commanding = guided     # the surge model runs on setpoints sent
             proc.tick(k, meas, proc.take_inbox(None), command=guided)
         else:
             proc.ready(k + 1)      # the router counts this vehicle's progress all the same

@@ -24,19 +24,28 @@ def measurement_drop_reason(m: Measurement, dt_us: int, last: Measurement | None
                             max_tick: int) -> str | None:
     """None: use ``m``. Else "non_finite", "envelope", "tick" or "jump". ``max_tick``:
     the largest tick that can have come by now (the caller's clock)."""
-    isfinite = math.isfinite   # written out: this runs every tick of every vehicle
-    if not (isfinite(m.x_m) and isfinite(m.y_m) and isfinite(m.heading_rad)
-            and isfinite(m.surge_mps) and isfinite(m.yaw_rate_rps)):
-        return "non_finite"
-    if abs(m.x_m) > MAX_RANGE_M or abs(m.y_m) > MAX_RANGE_M or abs(m.surge_mps) > MAX_SURGE_MPS \
-            or abs(m.yaw_rate_rps) > MAX_YAW_RATE_RPS:
-        return "envelope"
-    tick = m.t_us // dt_us
+    t_us, x, y, psi, u, r = m   # plain floats: this runs every tick of every vehicle
+    # The common case in one test without calls: a value inside its bound is finite too
+    # (NaN fails every comparison, an infinity its bound); a sample that fails it is
+    # told apart by ``_value_reason``.
+    if not (-MAX_RANGE_M <= x <= MAX_RANGE_M and -MAX_RANGE_M <= y <= MAX_RANGE_M
+            and -MAX_SURGE_MPS <= u <= MAX_SURGE_MPS
+            and -MAX_YAW_RATE_RPS <= r <= MAX_YAW_RATE_RPS and math.isfinite(psi)):
+        return _value_reason(x, y, psi, u, r)
+    tick = t_us // dt_us
     last_tick = -1 if last is None else last.t_us // dt_us
-    if tick <= last_tick or tick > max_tick or m.t_us < 0:
+    if tick <= last_tick or tick > max_tick or t_us < 0:
         return "tick"
     if last is not None:
-        dt_s = (m.t_us - last.t_us) * 1e-6
-        if math.hypot(m.x_m - last.x_m, m.y_m - last.y_m) > JUMP_SLACK_M + MAX_SPEED_MPS * dt_s:
+        dt_s = (t_us - last.t_us) * 1e-6
+        if math.hypot(x - last.x_m, y - last.y_m) > JUMP_SLACK_M + MAX_SPEED_MPS * dt_s:
             return "jump"
     return None
+
+
+def _value_reason(x: float, y: float, psi: float, u: float, r: float) -> str:
+    """Why values outside the envelope test are dropped: "non_finite" before "envelope"."""
+    isfinite = math.isfinite
+    if not (isfinite(x) and isfinite(y) and isfinite(psi) and isfinite(u) and isfinite(r)):
+        return "non_finite"
+    return "envelope"

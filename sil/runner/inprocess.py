@@ -76,7 +76,7 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None, ledger=None) 
     end = RunEnd(ids, n_ticks, bus.channel.min_delay_us() // dt_us, scn.until_path_end)
     rec = Recorder() if recorder is None else recorder
     # Measurements and setpoints pass through MAVLink's float32 rounding, as on the wire.
-    meas = {i: [quantize_measurement(m) for m in vehicles[i].measurements(0)] for i in ids}
+    meas = {i: list(map(quantize_measurement, vehicles[i].measurements(0))) for i in ids}
     setpoints = {}
     every = max(1, n_ticks // 100)
     wall0 = time.perf_counter()
@@ -139,7 +139,7 @@ def _loop(end, dt_us, nodes, meas, setpoints, hb_every, rec, bus, progress, ever
                 inbox[dst].append(msg)
         for i, plant, _, vehicle in nodes:
             vehicle.control_tick(setpoints[i])
-            meas[i] = [quantize_measurement(m) for m in vehicle.measurements(k + 1)]
+            meas[i] = list(map(quantize_measurement, vehicle.measurements(k + 1)))
         if progress is not None and k % every == 0:
             progress(k)
 

@@ -124,9 +124,9 @@ class FlightController:
         if not self.holds_position:
             return self.state.references(*self.setpoint)
         if sample is not None:
-            self.estimate = navigate(self.estimate, sample.t_us, sample.x_m, sample.y_m,
-                                     sample.heading_rad, sample.surge_mps,
-                                     sample.yaw_rate_rps, v_hat, self.hold_gains.current_tau_s)
+            t_us, x, y, psi, u, r = sample
+            self.estimate = navigate(self.estimate, t_us, x, y, psi, u, r, v_hat,
+                                     self.hold_gains.current_tau_s)
         est = self.estimate
         if not self.state.holding or est is None:   # no estimate yet: stop in the water
             self.hold_point = None

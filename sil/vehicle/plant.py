@@ -57,8 +57,13 @@ class PlantNode:
 
 
     def measurement(self) -> Measurement:
-        x, y, psi, u, r = self.sample
-        return Measurement(self.t_us, x, y, psi, u, r)
+        """The sensor sample now, stamped; built once per sample (the step, its flight
+        controller and the links each read it every tick)."""
+        m = self._measurement
+        if m is None:
+            x, y, psi, u, r = self.sample
+            m = self._measurement = Measurement(self.t_us, x, y, psi, u, r)
+        return m
 
     def advance(self, setpoint: Setpoint, motors_on: bool = True) -> Measurement:
         """Hold ``setpoint`` for one control period; return the measurement at its end."""
@@ -76,6 +81,7 @@ class PlantNode:
         self.sample = (state[0] + n.position_m * nx, state[1] + n.position_m * ny,
                        state[2] + n.heading_rad * npsi, state[3] + n.surge_mps * nu,
                        state[5] + n.yaw_rate_rps * nr)
+        self._measurement = None   # built from this sample when asked
 
     def step(self, setpoint: Setpoint, motors_on: bool = True) -> None:
         """One plant step: sensors -> inner loop -> saturation -> RK4 over dt.

@@ -73,6 +73,8 @@ POS_MAX_M = 1e6       # a position beyond 1000 km of the origin is not a sample 
 U_MAX_MPS = 20.0      # a speed beyond this is not a sample [m/s] (SP_U_MAX's range)
 R_MAX_RPS = 10.0      # a yaw rate beyond this is not a sample [rad/s] (SP_R_MAX's range)
 W_STILL_MPS = 0.05    # below this wanted water speed the vehicle does not turn [m/s]
+_DT_MAX_US = round(DT_MAX_S * 1e6)          # the same two in the samples' unit [us]
+_REACQUIRE_US = round(REACQUIRE_S * 1e6)
 
 
 class HoldGains(NamedTuple):
@@ -104,38 +106,37 @@ def _clip(v: float, limit: float) -> float:
     return limit if v > limit else (-limit if v < -limit else v)
 
 
-def valid_sample(x: float, y: float, psi: float, u: float, r: float, v_hat: float) -> bool:
-    """A sample the estimate may take (the module's rule)."""
-    isfinite = math.isfinite   # written out: this runs every tick of every vehicle
-    if not (isfinite(x) and isfinite(y) and isfinite(psi) and isfinite(u) and isfinite(r)
-            and isfinite(v_hat)):
-        return False
-    return (abs(x) <= POS_MAX_M and abs(y) <= POS_MAX_M and abs(u) <= U_MAX_MPS
-            and abs(v_hat) <= U_MAX_MPS and abs(r) <= R_MAX_RPS)
-
-
 def navigate(est: Estimate | None, t_us: int, x: float, y: float, psi: float, u: float,
              r: float, v_hat: float, current_tau_s: float) -> Estimate | None:
     """The estimate after sample (t_us, x, y, psi, u, r) and sway estimate v_hat; the
-    first valid sample starts it (p_hat = p, c_hat = 0); an invalid one changes nothing."""
-    if not valid_sample(x, y, psi, u, r, v_hat):
+    first valid sample starts it (p_hat = p, c_hat = 0); an invalid one changes nothing.
+    Written with plain locals and no helper calls (it runs every tick of every vehicle)."""
+    # the module's sample rule in one test: a value inside its bound is finite too (NaN
+    # fails every comparison, an infinity its bound), so only psi needs isfinite
+    if not (-POS_MAX_M <= x <= POS_MAX_M and -POS_MAX_M <= y <= POS_MAX_M
+            and -U_MAX_MPS <= u <= U_MAX_MPS and -U_MAX_MPS <= v_hat <= U_MAX_MPS
+            and -R_MAX_RPS <= r <= R_MAX_RPS and math.isfinite(psi)):
         return est
     if est is None:
         return Estimate(t_us, x, y, 0.0, 0.0, psi)
-    dt = min(max(t_us - est.t_us, 0), round(DT_MAX_S * 1e6)) * 1e-6
-    ex, ey = x - est.x_m, y - est.y_m
+    t0_us, px, py, cx, cy, _, far0_us = est   # p_hat, c_hat
+    dt = min(max(t_us - t0_us, 0), _DT_MAX_US) * 1e-6
+    ex, ey = x - px, y - py
     far_since = -1
     if math.hypot(ex, ey) > E_MAX_M:
-        far_since = est.far_since_us if est.far_since_us >= 0 else t_us
-        if t_us - far_since >= round(REACQUIRE_S * 1e6):
-            return Estimate(t_us, x, y, est.cx_mps, est.cy_mps, psi)
+        far_since = far0_us if far0_us >= 0 else t_us
+        if t_us - far_since >= _REACQUIRE_US:
+            return Estimate(t_us, x, y, cx, cy, psi)
         ex, ey = _clip_norm(ex, ey, E_MAX_M)
     w = 1.0 / current_tau_s
     c, s = math.cos(psi), math.sin(psi)
-    vx = u * c - v_hat * s + est.cx_mps + 2.0 * w * ex
-    vy = u * s + v_hat * c + est.cy_mps + 2.0 * w * ey
-    cx, cy = _clip_norm(est.cx_mps + dt * w * w * ex, est.cy_mps + dt * w * w * ey, C_MAX_MPS)
-    return Estimate(t_us, est.x_m + dt * vx, est.y_m + dt * vy, cx, cy, psi, far_since)
+    vx = u * c - v_hat * s + cx + 2.0 * w * ex
+    vy = u * s + v_hat * c + cy + 2.0 * w * ey
+    cx, cy = cx + dt * w * w * ex, cy + dt * w * w * ey
+    n = math.hypot(cx, cy)   # |c_hat| clipped to C_MAX_MPS, as _clip_norm does
+    if n > C_MAX_MPS:
+        cx, cy = cx * C_MAX_MPS / n, cy * C_MAX_MPS / n
+    return Estimate(t_us, px + dt * vx, py + dt * vy, cx, cy, psi, far_since)
 
 
 def hold_references(est: Estimate, hold_x_m: float, hold_y_m: float, gains: HoldGains,

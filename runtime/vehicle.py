@@ -13,7 +13,7 @@ the simulation path.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from runtime.errors import ConfigError
@@ -44,34 +44,37 @@ class VehicleParams:
     tau_u_max: float
     tau_r_max: float
 
-    # Derived terms of eq. (2), named as in the paper.
-    @property
-    def m_u(self) -> float:
-        return self.m - self.X_udot
+    # Derived terms of eq. (2), named as in the paper: computed once here, as the
+    # dynamics read them at every plant step (sil/dynamics/model.py, inner_loop.py)
+    m_u: float = field(init=False, repr=False)    # m - X_udot
+    m_v: float = field(init=False, repr=False)    # m - Y_vdot
+    m_r: float = field(init=False, repr=False)    # I_z - N_rdot
+    m_uv: float = field(init=False, repr=False)   # m_u - m_v
+    d_u0: float = field(init=False, repr=False)   # -X_u: d_u(0), the linear damping
+    d_v0: float = field(init=False, repr=False)   # -Y_v: d_v(0)
+    d_r0: float = field(init=False, repr=False)   # -N_r: d_r(0)
 
-    @property
-    def m_v(self) -> float:
-        return self.m - self.Y_vdot
-
-    @property
-    def m_r(self) -> float:
-        return self.I_z - self.N_rdot
-
-    @property
-    def m_uv(self) -> float:
-        return self.m_u - self.m_v
+    def __post_init__(self) -> None:
+        derive = object.__setattr__   # frozen: each set once, here
+        derive(self, "m_u", self.m - self.X_udot)
+        derive(self, "m_v", self.m - self.Y_vdot)
+        derive(self, "m_r", self.I_z - self.N_rdot)
+        derive(self, "m_uv", self.m_u - self.m_v)
+        derive(self, "d_u0", -self.X_u)
+        derive(self, "d_v0", -self.Y_v)
+        derive(self, "d_r0", -self.N_r)
 
     def d_u(self, u_r: float) -> float:
         """Surge damping d_ur(u_r) = -X_u - X_|u|u |u_r| [kg/s]."""
-        return -self.X_u - self.X_uu * abs(u_r)
+        return self.d_u0 - self.X_uu * abs(u_r)
 
     def d_v(self, v_r: float) -> float:
         """Sway damping d_vr(v_r) = -Y_v - Y_|v|v |v_r| [kg/s]."""
-        return -self.Y_v - self.Y_vv * abs(v_r)
+        return self.d_v0 - self.Y_vv * abs(v_r)
 
     def d_r(self, r: float) -> float:
         """Yaw damping d_r(r) = -N_r - N_|r|r |r| [kg m^2/s]."""
-        return -self.N_r - self.N_rr * abs(r)
+        return self.d_r0 - self.N_rr * abs(r)
 
 # file key -> (VehicleParams field, sign the value must have: +1 positive, -1 not positive)
 _KEYS: dict[str, tuple[str, int]] = {
@@ -110,7 +113,7 @@ def vehicle_from_mapping(data: dict, source: str = "vehicle") -> VehicleParams:
     problems = [f"unknown key '{k}' (allowed: {', '.join(sorted(_KEYS) + sorted(_TEXT_KEYS))})"
                 for k in data if k not in _KEYS and k not in _TEXT_KEYS]
     values: dict[str, float] = {}
-    for key, (field, sign) in _KEYS.items():
+    for key, (attr, sign) in _KEYS.items():
         if key not in data:
             problems.append(f"missing key '{key}'")
             continue
@@ -125,7 +128,7 @@ def vehicle_from_mapping(data: dict, source: str = "vehicle") -> VehicleParams:
             problems.append(f"'{key}' = {v!r}: must be in [{p.low:g}, {p.high:g}] (the range "
                             f"of the flight-controller parameter {p.name})")
         else:
-            values[field] = float(v)
+            values[attr] = float(v)
     if problems:
         raise ConfigError(problems, source=source)
     return VehicleParams(name=str(data.get("name", Path(source).stem)), **values)

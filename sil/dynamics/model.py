@@ -34,18 +34,17 @@ def derivatives(state: State, tau: tuple[float, float], current: tuple[float, fl
     tau_u, tau_r = tau
     c, s = math.cos(psi), math.sin(psi)
     p = params
-    m_u, m_v = p.m - p.X_udot, p.m - p.Y_vdot
-    m_r = p.I_z - p.N_rdot
-    d_u = -p.X_u - p.X_uu * abs(u_r)
-    d_v = -p.Y_v - p.Y_vv * abs(v_r)
-    d_r = -p.N_r - p.N_rr * abs(r)
+    m_u, m_v, m_r = p.m_u, p.m_v, p.m_r
+    d_u = p.d_u0 - p.X_uu * abs(u_r)   # d_u0 = -X_u, and so on: the same floats
+    d_v = p.d_v0 - p.Y_vv * abs(v_r)
+    d_r = p.d_r0 - p.N_rr * abs(r)
     return (
         u_r * c - v_r * s + current[0],
         u_r * s + v_r * c + current[1],
         r,
         (tau_u + m_v * v_r * r - d_u * u_r) / m_u,
         (-m_u * u_r * r - d_v * v_r) / m_v,
-        (tau_r + (m_u - m_v) * u_r * v_r - d_r * r) / m_r,
+        (tau_r + p.m_uv * u_r * v_r - d_r * r) / m_r,
     )
 
 
@@ -57,16 +56,15 @@ def rk4_step(state: State, tau: tuple[float, float], current: tuple[float, float
     much on a 6-element state (measured) and gives the same floats (a test compares)."""
     x, y, psi, u, v, r = state
     h = 0.5 * dt
+    # The derivatives do not depend on the position (a uniform current): the stages
+    # carry x, y unchanged instead of forming x + h a1, ... that nothing reads.
     a1, b1, c1, d1, e1, f1 = derivatives(state, tau, current, params)
     a2, b2, c2, d2, e2, f2 = derivatives(
-        (x + h * a1, y + h * b1, psi + h * c1, u + h * d1, v + h * e1, r + h * f1),
-        tau, current, params)
+        (x, y, psi + h * c1, u + h * d1, v + h * e1, r + h * f1), tau, current, params)
     a3, b3, c3, d3, e3, f3 = derivatives(
-        (x + h * a2, y + h * b2, psi + h * c2, u + h * d2, v + h * e2, r + h * f2),
-        tau, current, params)
+        (x, y, psi + h * c2, u + h * d2, v + h * e2, r + h * f2), tau, current, params)
     a4, b4, c4, d4, e4, f4 = derivatives(
-        (x + dt * a3, y + dt * b3, psi + dt * c3, u + dt * d3, v + dt * e3, r + dt * f3),
-        tau, current, params)
+        (x, y, psi + dt * c3, u + dt * d3, v + dt * e3, r + dt * f3), tau, current, params)
     w = dt / 6.0
     return (x + w * (a1 + 2.0 * a2 + 2.0 * a3 + a4), y + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
             psi + w * (c1 + 2.0 * c2 + 2.0 * c3 + c4), u + w * (d1 + 2.0 * d2 + 2.0 * d3 + d4),

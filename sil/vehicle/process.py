@@ -45,6 +45,8 @@ from runtime.endpoints import autopilot_address, gcs_address, plant_address, rou
 from runtime.node import Node
 from runtime.node_io import RowLog
 from runtime.signals import Setpoint
+from sil.vehicle import waits
+from sil.vehicle.waits import RESEND_S
 from sil.vehicle.build import flight_controller, plant_node
 from sil.vehicle.faces import face_for
 from sil.vehicle.firmware.streams import StreamRates
@@ -54,10 +56,8 @@ from sil.vehicle.server import VehicleServer
 from sil.vehicle.step import VehicleStep
 from sil.vehicle.telemetry import TelemetryMaker
 
-RESEND_S = 0.05   # re-send the last measurement after this much silence (lockstep)
 GCS_POLL_S = 0.01  # lockstep: look at the ground-station link this often (wall clock)
 FORWARD_S = 0.5    # companion NAMED_VALUE_FLOATs forwarded to the GCS at most this often
-LINGER_S, LINGER_MAX_S = 1.0, 15.0   # a stock face after the run: until its companion is quiet
 
 
 class PlantProcess(Node):
@@ -290,7 +290,7 @@ class PlantProcess(Node):
     def begin_realtime(self) -> None:
         """Measurement 0, then hold until the autopilot's first setpoint starts the clock."""
         self.publish(0)
-        self.first_setpoint()
+        waits.first_setpoint(self)
         self.clock = FixedRateLoop(self.node.dt)
         self.clock.start()
 
@@ -330,51 +330,13 @@ class PlantProcess(Node):
         if self.until_path_end and not self.shut_down():
             self.wait("shutdown from the autopilot", self.shut_down, self._serve_idle)
         elif self.face.codec_stock:
-            self.linger()
+            waits.linger(self)
         self.say_shutdown()
-
-    def linger(self) -> None:
-        end, quiet = time.monotonic() + LINGER_MAX_S, time.monotonic() + LINGER_S
-        link = self.links["companion"]
-        while time.monotonic() < min(end, quiet):
-            self.poll_gcs(throttled=True)
-            before = link.frames
-            self.serve(link, 0.05)
-            if link.frames != before:
-                quiet = time.monotonic() + LINGER_S
 
     def _serve_idle(self) -> bool:
         self.poll_gcs(throttled=True)
         self.serve(self.links["companion"], RESEND_S)
         return False   # only the shutdown counts
-
-    def first_setpoint(self) -> None:
-        """Real time starts when the autopilot sends its first setpoint (after arming,
-        GUIDED and the mission epoch: autopilot/process.py ``join_mission``): until then
-        the vehicle holds at t = 0, serves its links and repeats measurement 0, so a
-        slow-starting autopilot misses no tick; its HEARTBEATs keep the wait alive (the
-        fleet may wait for its last vehicle). A first setpoint stamped t_k > 0 (an
-        autopilot that joins a mission under way) sets the vehicle's clock to t_k."""
-        got: list[Setpoint] = []
-
-        def poll() -> bool:
-            heard = self.companion_heard
-            self.poll_gcs(throttled=True)
-            got.extend(self.serve(self.links["companion"], RESEND_S))
-            if not got:
-                self.face.resend(self)
-            return self.companion_heard != heard
-        self.wait("setpoint from the autopilot", lambda: bool(got), poll,
-                  stall_s=self.stall_s + self.face.boot_extra_s)
-        k0 = max(0, min(got[0].t_us // self.dt_us, self.n_ticks - 1))
-        if k0 > 0:   # the mission is under way: the vehicle's clock joins it
-            self.node.t_us = k0 * self.dt_us
-            self.rt_step = k0 * self.node.steps_per_tick - 1
-            self.fc.state.on_companion_heartbeat(self.now_s())
-            print(f"plant {self.vid}: joining the mission under way at t = {self.now_s():g} s",
-                  flush=True)
-        for sp in got:
-            self.vehicle.accept(sp)
 
     def say_shutdown(self) -> None:
         if self.shut_down():

@@ -88,12 +88,17 @@ class MavlinkReceiver:
     wrong_target (a setpoint addressed to another system or component).
 
     With ``expected_system`` set, packets from any other system id (another vehicle,
-    a ground station at 255) are dropped as wrong_system.
+    a ground station at 255) are dropped as wrong_system; a set of ids (ground stations
+    of several ids) accepts any of them.
     """
 
-    def __init__(self, expected_system: int | None = None, wanted: frozenset[str] | None = None,
+    def __init__(self, expected_system: int | frozenset[int] | None = None,
+                 wanted: frozenset[str] | None = None,
                  fast: bool = True, keep: frozenset[str] = frozenset()):
-        self.expected_system = expected_system
+        # one id (the fast path compares it), or a set (``expected_systems``)
+        self.expected_systems = frozenset(expected_system) \
+            if isinstance(expected_system, (set, frozenset)) else None
+        self.expected_system = None if self.expected_systems is not None else expected_system
         # other message types handed to the owner as pymavlink messages, in ``inbox``
         self.keep = keep
         self.inbox: list[Any] = []
@@ -133,7 +138,9 @@ class MavlinkReceiver:
             while msg is not None:
                 if msg.get_type() == "BAD_DATA":
                     self.counters["bad_data"] += 1
-                elif self.expected_system is not None and msg.get_srcSystem() != self.expected_system:
+                elif (self.expected_system is not None and msg.get_srcSystem() != self.expected_system) \
+                        or (self.expected_systems is not None
+                            and msg.get_srcSystem() not in self.expected_systems):
                     self.counters["wrong_system"] += 1
                 else:
                     self.counters["messages"] += 1
@@ -198,8 +205,9 @@ class MavlinkReceiver:
         pymavlink: the same signal, counters and rules as the general path."""
         c = self.counters
         c["datagrams"] += 1
-        if self.expected_system is not None and datagram[5] != self.expected_system:  # sysid
-            c["wrong_system"] += 1
+        if (self.expected_system is not None and datagram[5] != self.expected_system) or \
+                (self.expected_systems is not None and datagram[5] not in self.expected_systems):
+            c["wrong_system"] += 1   # datagram[5]: the sysid
             return []
         c["messages"] += 1
         try:

@@ -4,41 +4,44 @@ station or a companion computer sends it, and what it answers.
 Like comms/mavlink_codec.py this is MAVLink-only code (pymavlink's common dialect);
 the vehicle's logic (sil/vehicle/firmware) sees typed requests and SI units.
 
-Mode numbers (HEARTBEAT.custom_mode) follow the ArduPilot firmware that ground
-stations map a vehicle type to, so MAVProxy and QGroundControl name them right:
-a surface boat (MAV_TYPE_SURFACE_BOAT, 11) uses ArduPilot Rover's numbers (HOLD 4,
-GUIDED 15); a submarine (MAV_TYPE_SUBMARINE, 12) ArduSub's (POSHOLD 16 is our HOLD,
-GUIDED 4). base_mode always has CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed
-and GUIDED_ENABLED in GUIDED. The common dialect of pymavlink 2.4.50 has no
-AVAILABLE_MODES / CURRENT_MODE (standard modes), so they are not sent.
+One identity, told the same way everywhere: the vehicle is an ArduPilot vehicle
+(HEARTBEAT.autopilot MAV_AUTOPILOT_ARDUPILOTMEGA) of its type, ArduPilot Rover for a
+surface boat (MAV_TYPE_SURFACE_BOAT, 11: HOLD 4, GUIDED 15) and ArduSub for a submarine
+(MAV_TYPE_SUBMARINE, 12: POSHOLD 16 is its hold, GUIDED 4): the mode numbers
+(comms/mavlink_modes.py), the parameter encoding (C-cast: an INT32 parameter's
+PARAM_VALUE.param_value is the number as a float, as ArduPilot sends it and as MAVSDK,
+MAVProxy and QGroundControl read an ArduPilot vehicle's; AUTOPILOT_VERSION says so
+with MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST), the mission (item 0 is home,
+waypoints in the relative-altitude frames) and the hold's behaviour are that
+firmware's. base_mode always has CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed
+and GUIDED_ENABLED in GUIDED. The common dialect of pymavlink 2.4.50 has
+MAV_CMD_DO_SET_STANDARD_MODE (served) but no AVAILABLE_MODES / CURRENT_MODE messages,
+so those are not sent.
 """
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as _mav
 
-from comms.mavlink_codec import MAV_TYPES, MavlinkCodec, _ms_from_us
+from comms.mavlink_codec import MAV_TYPES, MavlinkCodec
 from comms.mavlink_codec import _global_from_local as global_from_local
+from comms.mavlink_modes import (CMD_DO_SET_MODE, CUSTOM_MODES, HOLD_NAME, MODE_FLAG_CUSTOM,
+                                 MSG_SET_MODE, firmware_name)
+from comms.mavlink_telemetry import TelemetryEncoder
 from comms.statustext import chunks
 
-# custom_mode numbers per vehicle type: {mode name: number}; names as the GCS shows them
-CUSTOM_MODES = {
-    "surface_boat": {"MANUAL": 0, "HOLD": 4, "GUIDED": 15},     # ArduPilot Rover
-    "submarine": {"MANUAL": 19, "POSHOLD": 16, "GUIDED": 4},    # ArduSub
-}
-HOLD_NAME = {"surface_boat": "HOLD", "submarine": "POSHOLD"}
+__all__ = ["CMD_DO_SET_MODE", "CUSTOM_MODES", "HOLD_NAME", "MODE_FLAG_CUSTOM", "MSG_SET_MODE",
+           "global_from_local"]
 
 CMD_ARM_DISARM = _mav.MAV_CMD_COMPONENT_ARM_DISARM              # 400
-CMD_DO_SET_MODE = _mav.MAV_CMD_DO_SET_MODE                      # 176
 CMD_SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL    # 511
 CMD_REQUEST_MESSAGE = _mav.MAV_CMD_REQUEST_MESSAGE              # 512
 CMD_REQUEST_CAPABILITIES = _mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES  # 520
 CMD_GET_HOME_POSITION = _mav.MAV_CMD_GET_HOME_POSITION          # 410 (MAVProxy asks every 2 s)
 CMD_SHUTDOWN = _mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN           # 246; param1 2 = shut down
-MSG_SET_MODE = _mav.MAVLINK_MSG_ID_SET_MODE  # COMMAND_ACK.command for a SET_MODE message (as ArduPilot)
-MODE_FLAG_CUSTOM = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # DO_SET_MODE param1 / SET_MODE base_mode
 MODE_FLAG_ARMED = _mav.MAV_MODE_FLAG_SAFETY_ARMED          # HEARTBEAT.base_mode: armed
 
 RESULTS = {"accepted": _mav.MAV_RESULT_ACCEPTED, "denied": _mav.MAV_RESULT_DENIED,
@@ -52,9 +55,10 @@ PARAM_TYPES = {"REAL32": _mav.MAV_PARAM_TYPE_REAL32, "INT32": _mav.MAV_PARAM_TYP
 
 # Streams a GCS can set by SET_MESSAGE_INTERVAL (message id -> name) and by the older
 # REQUEST_DATA_STREAM (stream id -> names, grouped as ArduPilot groups them).
-STREAM_IDS = {0: "HEARTBEAT", 1: "SYS_STATUS", 24: "GPS_RAW_INT", 30: "ATTITUDE",
-              32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT", 49: "GPS_GLOBAL_ORIGIN",
-              74: "VFR_HUD", 242: "HOME_POSITION"}
+STREAM_IDS = {0: "HEARTBEAT", 1: "SYS_STATUS", 2: "SYSTEM_TIME", 24: "GPS_RAW_INT",
+              30: "ATTITUDE", 32: "LOCAL_POSITION_NED", 33: "GLOBAL_POSITION_INT",
+              49: "GPS_GLOBAL_ORIGIN", 74: "VFR_HUD", 141: "ALTITUDE", 242: "HOME_POSITION",
+              245: "EXTENDED_SYS_STATE", 331: "ODOMETRY"}
 STREAM_NUMBERS = {name: mid for mid, name in STREAM_IDS.items()}
 DATA_STREAMS = {
     _mav.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
@@ -74,20 +78,17 @@ VEHICLE_REQUESTS = frozenset({
     "MISSION_CLEAR_ALL", "MISSION_ACK", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL",
     "NAMED_VALUE_FLOAT"})
 MISSION_ITEM_WAYPOINT = _mav.MAV_CMD_NAV_WAYPOINT
-MISSION_FRAME = _mav.MAV_FRAME_GLOBAL_INT
-# frames an uploaded waypoint may be in (lat/lon [deg * 1e7]); the vehicle serves them as MISSION_FRAME
-MISSION_FRAMES = (_mav.MAV_FRAME_GLOBAL_INT, _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+MISSION_FRAME = _mav.MAV_FRAME_GLOBAL_INT      # what the companion uploads (absolute altitude)
+FRAME_RELATIVE = _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT   # what the vehicle serves, as ArduPilot
+# frames an uploaded waypoint may be in (lat/lon [deg * 1e7]): absolute / relative altitude,
+# the _INT frames and the older float ones MAVProxy and QGroundControl also put in MISSION_ITEM_INT
+MISSION_FRAMES = {_mav.MAV_FRAME_GLOBAL_INT: "absolute", _mav.MAV_FRAME_GLOBAL: "absolute",
+                  _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: "relative",
+                  _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT: "relative"}
 MISSION_RESULTS = {"accepted": _mav.MAV_MISSION_ACCEPTED, "denied": _mav.MAV_MISSION_DENIED,
                    "error": _mav.MAV_MISSION_ERROR, "invalid_sequence": _mav.MAV_MISSION_INVALID_SEQUENCE,
                    "no_space": _mav.MAV_MISSION_NO_SPACE, "unsupported": _mav.MAV_MISSION_UNSUPPORTED}
 MISSION_TYPE_MISSION = _mav.MAV_MISSION_TYPE_MISSION
-_CAPABILITIES = (_mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | _mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                 | _mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                 | _mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
-_SENSORS = (_mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | _mav.MAV_SYS_STATUS_SENSOR_3D_MAG
-            | _mav.MAV_SYS_STATUS_SENSOR_GPS | _mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | _mav.FIRMWARE_VERSION_TYPE_DEV  # 0.1.0 dev
-_UINT16_UNKNOWN = 65535
 
 
 class Command(NamedTuple):
@@ -214,17 +215,20 @@ def request_target(msg: Any) -> tuple[int, int] | None:
     return None if ts is None else (ts, getattr(msg, "target_component", 0))
 
 
-class VehicleCodec(MavlinkCodec):
+class VehicleCodec(TelemetryEncoder, MavlinkCodec):
     """Encoder of a flight controller's answers and telemetry (one component).
 
     Rare messages are packed by pymavlink in this component's sequence; their field
-    conversions (SI -> MAVLink units) are commented where they happen."""
+    conversions (SI -> MAVLink units) are commented where they happen (the telemetry's
+    in comms/mavlink_telemetry.py)."""
 
     def __init__(self, system_id: int, component_id: int, vehicle_type: str,
-                 ardupilot: bool = False):
+                 stock: bool = False):
+        """``stock``: the face of a stock ArduPilot Rover (sil/vehicle/faces/ardupilot.py);
+        either face says ArduPilot (the module's doc), so nothing here differs by it."""
         super().__init__(system_id, component_id)
-        # HEARTBEAT.autopilot: ours is generic; the ArduPilot face says ArduPilot
-        self.autopilot = _mav.MAV_AUTOPILOT_ARDUPILOTMEGA if ardupilot else _mav.MAV_AUTOPILOT_GENERIC
+        self.autopilot = _mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self.stock = stock
         if vehicle_type not in CUSTOM_MODES:
             raise ValueError(f"vehicle type {vehicle_type!r} not one of {sorted(CUSTOM_MODES)}")
         self.vehicle_type = vehicle_type
@@ -241,15 +245,8 @@ class VehicleCodec(MavlinkCodec):
         return packet
 
     def mode_number(self, mode_name: str) -> int:
-        """custom_mode of an abstract mode ("HOLD" or "GUIDED")."""
-        return self.modes[HOLD_NAME[self.vehicle_type] if mode_name == "HOLD" else mode_name]
-
-    def mode_named(self, custom_mode: int) -> str | None:
-        """Abstract mode ("HOLD" / "GUIDED") of a custom_mode number, None if unknown."""
-        for name, number in self.modes.items():
-            if number == custom_mode:
-                return "HOLD" if name == "POSHOLD" else name
-        return None
+        """custom_mode of an abstract mode ("HOLD", "GUIDED" or "MANUAL")."""
+        return self.modes[firmware_name(self.vehicle_type, mode_name)]
 
     def vehicle_heartbeat(self, armed: bool, mode_name: str, status: str) -> bytes:
         base = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -271,52 +268,10 @@ class VehicleCodec(MavlinkCodec):
                 for text_id, seq, raw in chunks(text, self._text_id)]
 
     def param_value(self, name: str, value: float, kind: str, count: int, index: int) -> bytes:
+        """PARAM_VALUE, C-cast encoded: param_value is the value as a float, an INT32
+        one's too (the whole number, not its bits)."""
         return self.pack(self.mav.param_value_encode(name.encode("ascii"), float(value),
                                                      PARAM_TYPES[kind], count, index))
-
-    def sys_status(self, healthy: bool, drops: int, frames: int) -> bytes:
-        health = _SENSORS if healthy else _SENSORS & ~_mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        rate = min(10000, round(10000 * drops / frames)) if frames else 0  # [fraction] -> [c%]
-        return self.pack(self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, health, 0, _UINT16_UNKNOWN, -1, -1,  # load, battery: unknown
-            rate, min(drops, _UINT16_UNKNOWN), 0, 0, 0, 0))
-
-    def gps_raw(self, t_us: int, x_m: float, y_m: float, vn: float, ve: float, sigma_m: float,
-                origin: tuple[float, float, float]) -> bytes:
-        lat, lon = global_from_local(x_m, y_m, origin[0], origin[1])
-        speed = math.hypot(vn, ve)
-        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000  # [rad] -> [cdeg]
-        return self.pack(self.mav.gps_raw_int_encode(
-            int(t_us), _mav.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7),
-            round(origin[2] * 1000.0), 100, _UINT16_UNKNOWN,       # alt [m] -> [mm]; HDOP 1.0
-            min(round(speed * 100.0), 65534), cog, 12,              # [m/s] -> [cm/s]
-            0, min(round(sigma_m * 1000.0), 2**32 - 1)))            # h_acc [m] -> [mm]
-
-    def gps_global_origin(self, t_us: int, lat_deg: float, lon_deg: float, alt_m: float) -> bytes:
-        return self.pack(self.mav.gps_global_origin_encode(
-            round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000.0), int(t_us)))
-
-    def local_position(self, t_us: int, x_m: float, y_m: float, vn: float, ve: float) -> bytes:
-        return self.pack(self.mav.local_position_ned_encode(_ms_from_us(t_us), x_m, y_m, 0.0,
-                                                            vn, ve, 0.0))
-
-    def vfr_hud(self, water_speed: float, vn: float, ve: float, heading_rad: float,
-                throttle: float, alt_m: float) -> bytes:
-        hdg = round(math.degrees(heading_rad % (2.0 * math.pi))) % 360   # [rad] -> [deg]
-        return self.pack(self.mav.vfr_hud_encode(water_speed, math.hypot(vn, ve), hdg,
-                                                 min(100, round(abs(throttle) * 100.0)),  # |thrust| [%]
-                                                 alt_m, 0.0))
-
-    def home_position(self, t_us: int, x_m: float, y_m: float,
-                      origin: tuple[float, float, float]) -> bytes:
-        lat, lon = global_from_local(x_m, y_m, origin[0], origin[1])
-        return self.pack(self.mav.home_position_encode(
-            round(lat * 1e7), round(lon * 1e7), round(origin[2] * 1000.0),  # [deg]->[1e7 deg], [m]->[mm]
-            x_m, y_m, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(t_us)))
-
-    def autopilot_version(self) -> bytes:
-        return self.pack(self.mav.autopilot_version_encode(
-            _CAPABILITIES, _SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.system_id))
 
     def command_long(self, target: tuple[int, int], command: int, *params: float) -> bytes:
         p = (tuple(float(x) for x in params) + (0.0,) * 7)[:7]
@@ -344,15 +299,28 @@ class VehicleCodec(MavlinkCodec):
         return self.pack(self.mav.mission_ack_encode(*target, MISSION_RESULTS[result], mission_type))
 
     def mission_item(self, seq: int, count: int, lat_e7: int, lon_e7: int, alt_m: float,
-                     target: tuple[int, int], legacy: bool = False) -> bytes:
-        """Waypoint ``seq`` of a mission."""
+                     target: tuple[int, int], legacy: bool = False,
+                     relative: bool = False) -> bytes:
+        """Waypoint ``seq`` of a mission; ``alt_m`` above mean sea level, or above home
+        with ``relative`` (the relative-altitude frames, as ArduPilot serves them)."""
         if legacy:  # MISSION_REQUEST: float degrees
+            frame = _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT if relative else _mav.MAV_FRAME_GLOBAL
             return self.pack(self.mav.mission_item_encode(
-                *target, seq, _mav.MAV_FRAME_GLOBAL, MISSION_ITEM_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                *target, seq, frame, MISSION_ITEM_WAYPOINT, 0, 1, 0, 0, 0, 0,
                 lat_e7 * 1e-7, lon_e7 * 1e-7, alt_m, MISSION_TYPE_MISSION))
         return self.pack(self.mav.mission_item_int_encode(
-            *target, seq, MISSION_FRAME, MISSION_ITEM_WAYPOINT, 0, 1, 0, 0, 0, 0,
-            lat_e7, lon_e7, alt_m, MISSION_TYPE_MISSION))
+            *target, seq, FRAME_RELATIVE if relative else MISSION_FRAME, MISSION_ITEM_WAYPOINT,
+            0, 1, 0, 0, 0, 0, lat_e7, lon_e7, alt_m, MISSION_TYPE_MISSION))
+
+
+def bytewise_int(value: float) -> int | None:
+    """The INT32 a client that encodes parameters bytewise (not C-cast) meant by
+    ``value``, when the float's bits read as a small whole number (|n| < 2**23: a
+    subnormal or zero float), else None. For a refusal's text only: never applied."""
+    if not (value == 0.0 or (math.isfinite(value) and abs(value) < 1.2e-38)):
+        return None
+    n = struct.unpack("<i", struct.pack("<f", value))[0]
+    return n if n and abs(n) < 2**23 else None
 
 
 def crc_extra_of(frame: bytes) -> int:

@@ -106,6 +106,11 @@ class Scenario(Section):
         if self.zenoh.auth == "files" and not self.zenoh.credentials_dir:
             raise ValueError("zenoh.auth = 'files' needs zenoh.credentials_dir (a directory "
                              "with users.txt and one <user>.cred per process)")
+        taken = sorted(set(self.mavlink.gcs_system_ids) & set(ids))
+        if taken and "gcs_system_ids" in self.mavlink.model_fields_set:
+            raise ValueError(f"mavlink.gcs_system_ids = {self.mavlink.gcs_system_ids}: {taken} "
+                             "are vehicle ids (vehicles[].id); a ground station needs an id of "
+                             "its own")
         sg = self.mavlink.signing
         if sg.enabled and not sg.generate and not sg.companion_key_file:
             raise ValueError("mavlink.signing.enabled = true needs mavlink.signing.companion_key_file "
@@ -124,6 +129,11 @@ class Scenario(Section):
             raise ValueError(f"coordination.periodic_rate_hz ({self.coordination.periodic_rate_hz})"
                              f" must divide run.control_rate_hz ({self.run.control_rate_hz})")
         return self
+
+    def gcs_systems(self) -> frozenset[int]:
+        """The system ids a vehicle serves as ground stations: ``mavlink.gcs_system_ids``
+        without the fleet's own ids (the default list may hold some; a written one not)."""
+        return frozenset(self.mavlink.gcs_system_ids) - {v.id for v in self.vehicles}
 
     # ---- how long the run goes (docs/design.md section 5) -----------------------------
 

@@ -13,6 +13,9 @@ from runtime.config_base import Section
 from runtime.config_params import declared_keys
 
 
+# ground-station system ids served by default: 255 (MAVProxy, QGroundControl, Mission
+# Planner), 245 (MAVSDK's own id as a ground station), 250-254 (other GCSs)
+GCS_SYSTEM_IDS = (255, 245, 250, 251, 252, 253, 254)
 VEHICLE = "{vehicle}"   # in a key file's path: the vehicle id of the process reading it
 _BRACED = re.compile(r"\{[^{}]*\}?|\}")
 
@@ -62,6 +65,25 @@ class MavlinkCfg(Section):
     origin_lon_deg: Annotated[float, Field(ge=-180, le=180)] = -9.2080
     origin_alt_m: float = 0.0
     tlog_epoch_s: Annotated[int, Field(ge=0)] = 1_767_225_600  # tlog time = this + sim time (2026-01-01)
+    # system ids served as a ground station on the GCS link (endpoints.gcs): MAVProxy,
+    # QGroundControl, Mission Planner (255), MAVSDK's default (245), others of 250-254. A
+    # vehicle's own id is never a GCS: the default leaves the fleet's ids out, a list
+    # written in the scenario must not hold one (runtime/config.py)
+    gcs_system_ids: list[int] = Field(default_factory=lambda: list(GCS_SYSTEM_IDS))
+
+    @field_validator("gcs_system_ids", mode="before")
+    @classmethod
+    def _gcs_ids(cls, value):
+        if not isinstance(value, list) or not 1 <= len(value) <= 16:
+            raise ValueError(f"mavlink.gcs_system_ids = {value!r}: a list of 1 to 16 MAVLink "
+                             "system ids (1-255), e.g. [255, 245]")
+        bad = [v for v in value if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255]
+        if bad:
+            raise ValueError(f"mavlink.gcs_system_ids = {value!r}: {bad[0]!r} is not a MAVLink "
+                             "system id (a whole number 1-255)")
+        if len(set(value)) != len(value):
+            raise ValueError(f"mavlink.gcs_system_ids = {value!r}: an id is listed twice")
+        return value
 
 
 @declared_keys("firmware")

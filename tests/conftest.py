@@ -90,6 +90,8 @@ FILES = {
     "test_plausibility.py": UNIT, "test_mission_time.py": UNIT, "test_statustext.py": UNIT, "test_realtime_priority.py": UNIT,
     "test_repo_standalone.py": UNIT, "test_run_end.py": UNIT,
     "test_vehicle_hostile.py": UNIT, "test_node_life_cycle.py": UNIT,
+    "test_vehicle_identity.py": UNIT,     # identity, encodings, mode commands: in process
+    "test_gcs_identities.py": UNIT,       # gcs_system_ids: config, loopback sockets
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
     "test_station_keeping.py": UNIT,

@@ -4,13 +4,16 @@
   from its system id (= vehicle id) and MAV_COMP_ID_ONBOARD_COMPUTER, and from the
   address the link was set up with (unless MAVLink 2 signing is on: then the
   signature is the identity). With ``bridge`` (a stock face: a Rover serves whatever
-  comes on its port), frames of a ground station (system id 255) that a bridge such as
-  MAVProxy sends on this link are served too (its stream-rate requests, parameter
-  reads, ...), but never its setpoints.
+  comes on its port), frames of a ground station (a system id of ``gcs_systems``) that
+  a bridge such as MAVProxy sends on this link are served too (its stream-rate
+  requests, parameter reads, ...), but never its setpoints.
 - ``gcs``: a ground station, reached at ``endpoints.gcs``; this end sends from its
   own socket and listens there for replies (as QGroundControl and MAVProxy expect).
-  Only system id 255 from the configured GCS address (unless signed) is accepted
-  here; setpoints never are.
+  Only the ground stations' system ids (``gcs_systems``: the scenario's
+  ``mavlink.gcs_system_ids``, 255 and 245 among them) from the configured GCS address
+  (unless signed) are accepted here; setpoints never are. A frame of another id from
+  that address is dropped (``wrong_system``) and its id kept in ``strangers`` (the
+  vehicle says once, in a STATUSTEXT, that it does not serve it).
 
 Every datagram dropped is counted per link and reason (``drops``), those the kernel
 dropped before this process could read them included (``kernel_drops``,
@@ -29,27 +32,31 @@ from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.mavlink_vehicle import VEHICLE_REQUESTS, VehicleCodec, crc_extra_of
 from runtime.signals import Setpoint
 
-GCS_SYSTEM = 255
+GCS_SYSTEM = 255                 # MAVProxy's, QGroundControl's: served unless configured away
 _SETPOINT_ID = 84   # SET_POSITION_TARGET_LOCAL_NED
 
 
 class FcLink:
     def __init__(self, name: str, vehicle_id: int, endpoint: UdpEndpoint, codec: VehicleCodec,
                  fixed_peer: tuple[str, int] | None = None, signer: Signer | None = None,
-                 verifier: Verifier | None = None, bridge: bool = False):
+                 verifier: Verifier | None = None, bridge: bool = False,
+                 gcs_systems: frozenset[int] = frozenset({GCS_SYSTEM})):
         self.name, self.vid = name, vehicle_id
+        self.gcs_systems = frozenset(gcs_systems)
+        self.strangers: set[int] = set()   # system ids heard on the GCS link, not served
+        self.told: set[int] = set()        # strangers told they are not served
         self.endpoint, self.codec = endpoint, codec
         self.fixed_peer = resolved(fixed_peer) if verifier is None and fixed_peer else None
         self.signer, self.verifier = signer, verifier
         companion = name == "companion"
-        self.receiver = MavlinkReceiver(expected_system=vehicle_id if companion else GCS_SYSTEM,
+        self.receiver = MavlinkReceiver(expected_system=vehicle_id if companion else self.gcs_systems,
                                         wanted=VEHICLE_REQUESTS,
                                         keep=VEHICLE_REQUESTS - {"SET_POSITION_TARGET_LOCAL_NED"})
         self.drops: Counter[str] = Counter()
         self.frames = 0
         self.companion_heartbeats = 0
         # a bridge's own frames (system 255) on the companion link, requests only
-        self.bridged = MavlinkReceiver(expected_system=GCS_SYSTEM, wanted=VEHICLE_REQUESTS,
+        self.bridged = MavlinkReceiver(expected_system=self.gcs_systems, wanted=VEHICLE_REQUESTS,
                                        keep=VEHICLE_REQUESTS - {"SET_POSITION_TARGET_LOCAL_NED"}) \
             if companion and bridge else None
 
@@ -84,6 +91,11 @@ class FcLink:
                 self.drops["wrong_system"] += 1
             if rx.counters["heartbeat"] != before[0] and self.name == "companion":
                 self.companion_heartbeats += 1
+        for sysid in sorted(self.strangers - self.told):   # at most 16, once each
+            self.told.add(sysid)
+            for packet in self.codec.statustext(
+                    "warning", f"GCS system {sysid} not served (mavlink.gcs_system_ids)"):
+                self.send(packet)
         messages, rx.inbox = rx.inbox, []
         if self.bridged is not None and self.bridged.inbox:
             messages += self.bridged.inbox
@@ -105,12 +117,14 @@ class FcLink:
             # here is then the only one (no second frame or MAVLink 1 frame slips past)
             if not one_v2:
                 return "not_one_mavlink2_frame"
-            if self.bridged is not None and d[5] == GCS_SYSTEM:
+            if self.bridged is not None and d[5] in self.gcs_systems:
                 return "bridged"
             if d[6] != AUTOPILOT_COMPONENT:
                 return "wrong_component"
         elif one_v2 and (d[7] | d[8] << 8 | d[9] << 16) == _SETPOINT_ID:
             return "setpoint_from_non_companion"
+        elif one_v2 and d[5] not in self.gcs_systems and len(self.strangers) < 16:
+            self.strangers.add(d[5])   # still parsed: the receiver drops it (wrong_system)
         return None
 
     def counters(self) -> dict:

@@ -93,7 +93,7 @@ class PlantProcess(Node):
             "companion", vehicle_id,
             UdpEndpoint(*plant_address(scn, vehicle_id), *peer, tap=self.tlog, tap_clock=sim_us),
             VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=peer,
-            bridge=stock, **signing.get("companion", {}))}
+            bridge=stock, gcs_systems=scn.gcs_systems(), **signing.get("companion", {}))}
         gcs = gcs_address(scn)
         if gcs is not None:
             self.links["gcs"] = FcLink(
@@ -102,7 +102,7 @@ class PlantProcess(Node):
                 # loopback, which cannot send to a GCS on another host)
                 UdpEndpoint(source_address_for(gcs[0]), 0, *gcs, tap=self.tlog, tap_clock=sim_us),
                 VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=gcs,
-                **signing.get("gcs", {}))
+                gcs_systems=scn.gcs_systems(), **signing.get("gcs", {}))
         rates = {"companion": StreamRates(dict(self.face.companion_rates)),
                  "gcs": StreamRates({msg: self.fc.params.get(p) for p, msg in TELEMETRY_PARAMS.items()})}
         self.server = VehicleServer(self.fc, {n: link.codec for n, link in self.links.items()},
@@ -111,6 +111,7 @@ class PlantProcess(Node):
         self.server.gate = self.face
         self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m,
                                         self.face.telemetry_clock(self.boot_us))
+        self.telemetry.gate = self.face      # SYS_STATUS's pre-arm check
         self.truth = RowLog(run_dir, f"plant-{vehicle_id}")   # (tick, *true state)
         # distance-dependent delays: the router needs this plant's true position
         self.truth_pub = TruthPublisher(

@@ -22,26 +22,17 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-from comms.mavlink_vehicle import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
-                                   CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE,
-                                   CMD_SET_MESSAGE_INTERVAL, CMD_SHUTDOWN, MISSION_FRAMES,
-                                   MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
-                                   MODE_FLAG_CUSTOM, MSG_SET_MODE, REQUESTABLE_IDS, STREAM_IDS,
+from comms.mavlink_vehicle import (MISSION_FRAMES, MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
                                    Command, FtpRequest, MissionRequest, NamedValue, ParamRequest, Text,
-                                   StreamRequest, VehicleCodec)
+                                   StreamRequest, VehicleCodec, bytewise_int)
 from comms.statustext import TextAssembler
+from sil.vehicle.commands import COMMAND_NAMES, handle_command
 from sil.vehicle.firmware.mission import MissionStore
-from sil.vehicle.firmware.state import Mode
 from sil.vehicle.firmware.streams import MAX_RATE_HZ, StreamRates
 from sil.vehicle.flight_controller import TELEMETRY_PARAMS, FlightController
 
 MAX_NAMES = 16          # distinct NAMED_VALUE_FLOAT names kept for forwarding
 _SEVERITY = {"failsafe": "critical", "refused": "warning", "failsafe_cleared": "notice"}
-_COMMAND_NAMES = {   # a refused command's reason: <name>_<result>
-    CMD_ARM_DISARM: "arm_disarm", CMD_DO_SET_MODE: "set_mode", MSG_SET_MODE: "set_mode",
-    CMD_SHUTDOWN: "shutdown", CMD_SET_MESSAGE_INTERVAL: "message_interval",
-    CMD_REQUEST_MESSAGE: "request_message", CMD_REQUEST_CAPABILITIES: "request_message",
-    CMD_GET_HOME_POSITION: "request_message"}
 REFUSAL_KINDS = ("commands", "params", "mission", "ftp", "named_values", "texts")
 TEXTS_PER_S = 5    # companion STATUSTEXTs forwarded to a GCS, at most, per second
 
@@ -93,7 +84,7 @@ class VehicleServer:
     def handle(self, link: str, request, source: tuple[int, int], t_s: float) -> None:
         """One typed request from ``source`` (system, component) on ``link``."""
         if isinstance(request, Command):
-            self._command(link, request, source, t_s)
+            handle_command(self, link, request, source, t_s)   # sil/vehicle/commands.py
         elif isinstance(request, ParamRequest):
             self._param(link, request, source, t_s)
         elif isinstance(request, MissionRequest):
@@ -131,77 +122,16 @@ class VehicleServer:
         else:
             self.named_values[value.name] = value    # the newest, for a GCS
 
-    def _ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
+    def ack(self, link: str, command: int, result: str, source, text: str = "") -> None:
+        """COMMAND_ACK of ``command`` to ``source``; a refusal counted, ``text`` (its
+        reason) said first, as ArduPilot orders them."""
         codec = self.codecs[link]
-        if result != "accepted":   # the reason first, then the ACK (as ArduPilot orders them)
+        if result != "accepted":
             self.refused_commands += 1
-            self.refusals["commands"][f"{_COMMAND_NAMES.get(command, 'command')}_{result}"] += 1
+            self.refusals["commands"][f"{COMMAND_NAMES.get(command, 'command')}_{result}"] += 1
             if text:
                 self.say(link, "warning", text)
         self.out[link].append(codec.command_ack(command, result, source))
-
-    def _command(self, link: str, cmd: Command, source, t_s: float) -> None:
-        p, state = cmd.params, self.fc.state
-        if cmd.command == CMD_ARM_DISARM:
-            if p[0] not in (0.0, 1.0):
-                return self._ack(link, cmd.command, "denied", source, f"Arm: param1 {p[0]:g} not 0/1")
-            why = self.gate.arm_refusal() if self.gate is not None and p[0] == 1.0 else None
-            if why is not None:
-                return self._ack(link, cmd.command, "failed", source, why)
-            out = state.arm(t_s) if p[0] == 1.0 else state.disarm(t_s)
-            return self._ack(link, cmd.command, out.result.value, source)
-        if cmd.command in (CMD_DO_SET_MODE, MSG_SET_MODE):
-            return self._set_mode(link, cmd, source, t_s)
-        if cmd.command == CMD_SHUTDOWN:   # param1: 1 reboot, 2 shut down, 3 bootloader
-            if p[0] != 2.0:
-                return self._ack(link, cmd.command, "denied", source,
-                                 f"Reboot/shutdown: param1 {p[0]:g}: only 2 (shut down) served")
-            if state.armed:   # as ArduPilot: never while armed
-                return self._ack(link, cmd.command, "denied", source,
-                                 "Shutdown refused: vehicle armed (disarm first)")
-            if self.shutdown_at is None:
-                self.shutdown_at = t_s
-                for name in self.codecs:
-                    self.say(name, "info", "Shutting down")
-            return self._ack(link, cmd.command, "accepted", source)
-        if cmd.command == CMD_SET_MESSAGE_INTERVAL:
-            name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
-            if name is None or not math.isfinite(p[1]) or (p[1] != -1 and p[1] < 0):
-                return self._ack(link, cmd.command, "denied", source,
-                                 f"Interval: message {p[0]:g} not streamed")
-            hz = 0.0 if p[1] == -1 else (-1.0 if p[1] == 0 else 1e6 / p[1])   # [us] -> [Hz]
-            if hz > MAX_RATE_HZ:
-                return self._ack(link, cmd.command, "denied", source, "Interval: faster than 50 Hz")
-            self.rates[link].set_rate(name, hz)
-            return self._ack(link, cmd.command, "accepted", source)
-        if cmd.command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES, CMD_GET_HOME_POSITION):
-            one_shot = {CMD_REQUEST_CAPABILITIES: "AUTOPILOT_VERSION",
-                        CMD_GET_HOME_POSITION: "HOME_POSITION"}
-            name = one_shot.get(cmd.command) or \
-                (REQUESTABLE_IDS.get(int(p[0])) if math.isfinite(p[0]) else None)
-            if name is None:
-                return self._ack(link, cmd.command, "denied", source,
-                                 f"Request: message {p[0]:g} unknown")
-            self._ack(link, cmd.command, "accepted", source)
-            self.requested[link].append(name)
-            return None
-        return self._ack(link, cmd.command, "unsupported", source,
-                         f"Command {cmd.command} unsupported")
-
-    def _set_mode(self, link: str, cmd: Command, source, t_s: float) -> None:
-        base, custom = cmd.params[0], cmd.params[1]
-        name = None
-        if math.isfinite(base) and math.isfinite(custom) and int(base) & MODE_FLAG_CUSTOM \
-                and custom == int(custom):
-            name = self.codecs[link].mode_named(int(custom))
-        if name is None:
-            return self._ack(link, cmd.command, "denied", source,
-                             f"Mode {custom:g} unknown (base {base:g})")
-        why = self.gate.mode_refusal(name) if self.gate is not None else None
-        if why is not None:
-            return self._ack(link, cmd.command, "failed", source, why)
-        out = self.fc.state.set_mode(Mode[name], t_s)
-        return self._ack(link, cmd.command, out.result.value, source)
 
     def _param(self, link: str, req: ParamRequest, source, t_s: float) -> None:
         table, codec = self.fc.params, self.codecs[link]
@@ -219,7 +149,9 @@ class VehicleServer:
         result = table.set(req.name, req.value, t_s, f"{link}:{source[0]}/{source[1]}")
         if not result.ok:
             self.refusals["params"][f"set_{result.reason}"] += 1
-            self.say(link, "warning", result.text)
+            meant = bytewise_int(req.value) if result.reason == "not_whole" else None
+            self.say(link, "warning", result.text if meant is None else   # a bytewise client's
+                     f"{req.name}: {meant} sent bytewise; params are C-cast")
             if req.name in table.names():   # the GCS learns the value did not change
                 self.out[link].append(self._param_value(codec, req.name))
             return

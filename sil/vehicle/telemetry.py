@@ -3,9 +3,12 @@
 Positions are the noisy sensor sample (a simulated fix); ground velocity is the true
 one (eq. 1 with the current: what GNSS measures to a few cm/s), so a GCS sees the
 drift the current causes; the water speed (VFR_HUD airspeed) is the measured surge.
-Sim time stamps every message (the ArduPilot face: its boot clock). Home is where the
-vehicle was first armed; the EKF origin (GPS_GLOBAL_ORIGIN, and what LOCAL_POSITION_NED
-is relative to, on the ArduPilot face) is where it was at boot.
+Sim time stamps every message (the ArduPilot face: its boot clock; SYSTEM_TIME also
+carries the wall clock). Home is where the vehicle was first armed; the EKF origin
+(GPS_GLOBAL_ORIGIN, and what LOCAL_POSITION_NED is relative to, on the ArduPilot face)
+is where it was at boot. SYS_STATUS says which simulated sensors gave a finite sample
+(comms/mavlink_telemetry.py), the motors unhealthy in a failsafe, the pre-arm check
+healthy while arming would be accepted (``gate``: the face's refusal, if any).
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ class TelemetryMaker:
         self.sigma = position_sigma_m
         self.home: tuple[float, float] | None = None
         self.boot_us = boot_us    # None: stamps in sim time (our profile)
+        self.gate = None          # the face (arm_refusal), set by the plant
         # ArduPilot face: LOCAL_POSITION_NED about the EKF origin, the position at boot
         self.ekf_origin = tuple(node.truth[:2]) if boot_us is not None else (0.0, 0.0)
 
@@ -51,7 +55,15 @@ class TelemetryMaker:
             elif name == "AUTOPILOT_VERSION":
                 out.append(codec.autopilot_version())
             elif name == "SYS_STATUS":
-                out.append(codec.sys_status(state.failsafe is None, 0, 0))
+                out.append(codec.sys_status(self.health(m), 0, 0))
+            elif name == "EXTENDED_SYS_STATE":
+                out.append(codec.extended_sys_state())
+            elif name == "ALTITUDE":
+                out.append(codec.altitude(m.t_us, self.origin[2]))
+            elif name == "SYSTEM_TIME":
+                out.append(codec.system_time(m.t_us // 1000))
+            elif name == "ODOMETRY":
+                out.append(codec.encode_measurement(m))
             elif name == "HOME_POSITION":
                 hx, hy = self.home if self.home is not None else (0.0, 0.0)
                 out.append(codec.home_position(m.t_us, hx, hy, self.origin))
@@ -70,3 +82,13 @@ class TelemetryMaker:
                     out.append(codec.vfr_hud(m.surge_mps, vn, ve, m.heading_rad,
                                              self.node.thrust / limit, self.origin[2]))
         return out
+
+    def health(self, m) -> dict[str, bool]:
+        """SYS_STATUS health of each simulated sensor (comms/mavlink_telemetry.py SENSOR_BITS)
+        from sample ``m``, the motors and the pre-arm check."""
+        fc = self.fc
+        refusal = self.gate.arm_refusal() if self.gate is not None else None
+        return {"gps": math.isfinite(m.x_m) and math.isfinite(m.y_m),
+                "ahrs": math.isfinite(m.heading_rad) and math.isfinite(m.yaw_rate_rps),
+                "motors": fc.state.failsafe is None,
+                "prearm": refusal is None}

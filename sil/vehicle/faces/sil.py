@@ -13,7 +13,7 @@ from runtime.signals import Setpoint
 
 
 class SilFace:
-    codec_stock = False          # HEARTBEAT says MAV_AUTOPILOT_GENERIC (comms/mavlink_vehicle.py)
+    codec_stock = False          # not a stock Rover (either face says ArduPilot: comms/mavlink_vehicle.py)
     companion_rates: dict[str, float] = {}   # streams at boot: none (ODOMETRY goes every tick)
     boot_extra_s = 0.0           # no boot delay before it can be armed
 

@@ -29,9 +29,12 @@ WARNING = 4   # MAV_SEVERITY_WARNING: this and lower numbers are warnings and er
 
 
 def lane_waypoints(lane, length_m: float, origin) -> list[tuple[int, int, float]]:
-    """The lane as (lat_e7, lon_e7, alt_m) waypoints, every LANE_STEP_M of centre lane."""
+    """The mission to upload, as (lat_e7, lon_e7, alt_m) items: item 0 the home's slot
+    (the origin; an ArduPilot vehicle, as ours says it is, keeps its own home there:
+    sil/vehicle/mission_service.py), then the lane, a waypoint every LANE_STEP_M of
+    centre lane."""
     n = max(1, int(length_m // LANE_STEP_M))
-    out = []
+    out = [(round(origin[0] * 1e7), round(origin[1] * 1e7), origin[2])]   # [deg] -> [deg * 1e7]
     for k in range(n + 1):
         x, y, _, _ = lane.point_and_derivative(min(length_m, k * LANE_STEP_M))
         lat, lon = global_from_local(x, y, origin[0], origin[1])

@@ -92,6 +92,7 @@ FILES = {
     "test_vehicle_hostile.py": UNIT, "test_node_life_cycle.py": UNIT,
     "test_vehicle_identity.py": UNIT,     # identity, encodings, mode commands: in process
     "test_gcs_identities.py": UNIT,       # gcs_system_ids: config, loopback sockets
+    "test_mission_service.py": UNIT,      # the mission as ArduPilot serves it, in process
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
     "test_station_keeping.py": UNIT,

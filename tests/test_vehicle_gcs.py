@@ -115,7 +115,7 @@ def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run)
     unchanged = gcs.recv(lambda m: _is("PARAM_VALUE", 2)(m) and m.param_id == "SP_U_MAX")
     assert unchanged.param_value == values["SP_U_MAX"].param_value
 
-    # mission download: the lane, as waypoints near the scenario's origin
+    # mission download: home, then the lane, as waypoints near the scenario's origin
     gcs.send(3, gcs.mav.mission_request_list_encode(3, 1, 0))
     count = gcs.recv(_is("MISSION_COUNT", 3)).count
     assert count > 10
@@ -123,7 +123,9 @@ def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run)
     for seq in range(count):
         gcs.send(3, gcs.mav.mission_request_int_encode(3, 1, seq, 0))
         item = gcs.recv(lambda m, s=seq: _is("MISSION_ITEM_INT", 3)(m) and m.seq == s)
-        assert item.frame == mav.MAV_FRAME_GLOBAL_INT and item.command == mav.MAV_CMD_NAV_WAYPOINT
+        # item 0 is home, as ArduPilot numbers a mission; all in the relative-altitude frame
+        assert item.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT and item.z == 0.0
+        assert item.command == mav.MAV_CMD_NAV_WAYPOINT
         lats.append(item.x * 1e-7)
     assert max(abs(lat - 38.6936) for lat in lats) < 0.01          # within ~1 km
     assert max(lats) - min(lats) > 0.001                            # the 150 m legs

@@ -112,6 +112,7 @@ class PlantProcess(Node):
         self.telemetry = TelemetryMaker(self.node, self.fc, scn, loaded.scenario.noise.position_m,
                                         self.face.telemetry_clock(self.boot_us))
         self.telemetry.gate = self.face      # SYS_STATUS's pre-arm check
+        self.server.home_global = self.telemetry.home_global   # mission item 0
         self.truth = RowLog(run_dir, f"plant-{vehicle_id}")   # (tick, *true state)
         # distance-dependent delays: the router needs this plant's true position
         self.truth_pub = TruthPublisher(

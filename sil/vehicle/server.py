@@ -22,12 +22,12 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-from comms.mavlink_vehicle import (MISSION_FRAMES, MISSION_ITEM_WAYPOINT, MISSION_TYPE_MISSION,
-                                   Command, FtpRequest, MissionRequest, NamedValue, ParamRequest, Text,
-                                   StreamRequest, VehicleCodec, bytewise_int)
+from comms.mavlink_vehicle import (Command, FtpRequest, MissionRequest, NamedValue, ParamRequest,
+                                   StreamRequest, Text, VehicleCodec, bytewise_int)
 from comms.statustext import TextAssembler
 from sil.vehicle.commands import COMMAND_NAMES, handle_command
 from sil.vehicle.firmware.mission import MissionStore
+from sil.vehicle.mission_service import serve_mission
 from sil.vehicle.firmware.streams import MAX_RATE_HZ, StreamRates
 from sil.vehicle.flight_controller import TELEMETRY_PARAMS, FlightController
 
@@ -46,6 +46,9 @@ class VehicleServer:
         stands still before a run starts, while a companion uploads)."""
         self.fc, self.codecs, self.rates = fc, codecs, rates
         self.mission = MissionStore()
+        # the vehicle's home (lat_e7, lon_e7, AMSL alt [m]): mission item 0, as ArduPilot's
+        # (sil/vehicle/telemetry.py ``home_global``; the plant sets it)
+        self.home_global = lambda: (0, 0, 0.0)
         self.wall = wall if wall is not None else (lambda: 0.0)
         self.on_params = on_params          # called after an accepted PARAM_SET
         self.gate = None                    # an ArduPilot face (sil/vehicle/faces/ardupilot.py): refusals
@@ -88,7 +91,7 @@ class VehicleServer:
         elif isinstance(request, ParamRequest):
             self._param(link, request, source, t_s)
         elif isinstance(request, MissionRequest):
-            self._mission(link, request, source, t_s)
+            serve_mission(self, link, request, source)   # sil/vehicle/mission_service.py
         elif isinstance(request, FtpRequest):
             self.refusals["ftp"]["not_served"] += 1
             self.out[link].append(self.codecs[link].ftp_nak(request, source))
@@ -167,53 +170,3 @@ class VehicleServer:
         table = self.fc.params
         return codec.param_value(name, table.get(name), table.spec(name).kind, len(table),
                                  table.index(name))
-
-    def _mission(self, link: str, req: MissionRequest, source, t_s: float) -> None:
-        codec, store = self.codecs[link], self.mission
-        if req.mission_type != MISSION_TYPE_MISSION:   # fences, rally points: none here
-            if req.kind in ("list", "count"):
-                return self._mission_ack(link, "unsupported", source, req.mission_type)
-            self.refusals["mission"]["unsupported"] += 1
-            return None
-        if req.kind == "list":
-            self.out[link].append(codec.mission_count(len(store.items), source))
-        elif req.kind == "item":
-            item = store.item(req.seq)
-            if item is None:
-                return self._mission_ack(link, "invalid_sequence", source)
-            self.out[link].append(codec.mission_item(req.seq, len(store.items), *item,
-                                                     target=source, legacy=req.legacy))
-        elif req.kind == "count":
-            self._mission_reply(link, store.begin_upload(req.count, link, self.wall()), source)
-        elif req.kind == "upload_item":
-            frame, command, x, y, z = req.item
-            if not store.uploading(link):
-                self.refusals["mission"]["no_upload"] += 1
-                return None
-            if frame not in MISSION_FRAMES or command != MISSION_ITEM_WAYPOINT:
-                store.abort(link)
-                self._mission_ack(link, "unsupported", source)
-                return self.say(link, "warning", "Mission: only waypoints in a global frame")
-            if not (math.isfinite(z) and abs(x) <= 900_000_000 and abs(y) <= 1_800_000_000):
-                store.abort(link)
-                return self._mission_ack(link, "error", source)
-            reply = store.upload_item(req.seq, (int(x), int(y), float(z)), link, self.wall())
-            if reply is not None:
-                self._mission_reply(link, reply, source)
-        elif req.kind == "clear":
-            store.clear()
-            self._mission_ack(link, "accepted", source)
-        return None
-
-    def _mission_ack(self, link: str, result: str, source, mission_type: int = 0) -> None:
-        if result != "accepted":
-            self.refusals["mission"][result] += 1
-        self.out[link].append(self.codecs[link].mission_ack(result, source, mission_type))
-
-    def _mission_reply(self, link: str, reply, source) -> None:
-        if reply.kind == "request":
-            self.out[link].append(self.codecs[link].mission_request_int(reply.seq, source))
-            return
-        self._mission_ack(link, reply.result, source)
-        if reply.result == "accepted":
-            self.say(link, "info", f"Mission: {len(self.mission.items)} items stored")

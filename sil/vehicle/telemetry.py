@@ -83,6 +83,13 @@ class TelemetryMaker:
                                              self.node.thrust / limit, self.origin[2]))
         return out
 
+    def home_global(self) -> tuple[int, int, float]:
+        """Home as mission item 0 serves it: (lat [deg * 1e7], lon [deg * 1e7], AMSL alt
+        [m]); before the first arming, the origin of the local frame (HOME_POSITION's too)."""
+        hx, hy = self.home if self.home is not None else (0.0, 0.0)
+        lat, lon = global_from_local(hx, hy, self.origin[0], self.origin[1])
+        return round(lat * 1e7), round(lon * 1e7), self.origin[2]   # [deg] -> [deg * 1e7]
+
     def health(self, m) -> dict[str, bool]:
         """SYS_STATUS health of each simulated sensor (comms/mavlink_telemetry.py SENSOR_BITS)
         from sample ``m``, the motors and the pre-arm check."""

@@ -108,6 +108,7 @@ FILES = {
     # processes and sessions; the few that open none are listed in TESTS
     "test_ardupilot_profile.py": MULTI,   # realtime runs of stock-boat faces, a GCS
     "test_mavproxy.py": MULTI,            # MAVProxy against a realtime run
+    "test_mavsdk.py": MULTI,              # MAVSDK against realtime runs, one per face
     "test_multiprocess.py": MULTI,        # lockstep/realtime runs, standalone nodes
     "test_collect_field.py": MULTI,       # standalone nodes in lockstep, then cpf collect
     "test_hostile_measurements.py": MULTI,  # in-process and lockstep runs with forged samples
@@ -163,11 +164,13 @@ NOT_UNIT_FIXTURES = {
     "done_sweep",       # test_sweep.py: a cpf sweep, one cpf run subprocess per run
     "cluster",          # test_sweep_dask.py: dask scheduler and workers
     "realtime_run",     # test_vehicle_gcs.py: cpf run --mode realtime
+    "mavsdk_run",       # test_mavsdk.py: cpf run --mode realtime and MAVSDK
     "links",            # test_zenoh_bus.py: Zenoh router and clients
     "star",             # test_zenoh_auth.py: an authenticating Zenoh router
 }
 # On the wall clock: whole files, and tests of files otherwise not.
-REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_vehicle_gcs.py",
+REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_mavsdk.py",
+                  "test_vehicle_gcs.py",
                   "test_rejoin.py", "test_mavproxy_bridge.py", "test_netns_fleet.py"}
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait

@@ -123,6 +123,7 @@ class FtpRequest(NamedTuple):
 
     seq: int
     opcode: int
+    session: int = 0            # echoed: MAVProxy routes a reply to its operation by it
 
 
 class NamedValue(NamedTuple):
@@ -197,7 +198,7 @@ def parse_request(msg: Any) -> Command | ParamRequest | MissionRequest | StreamR
         return MissionRequest("ack", mission_type=msg.mission_type)
     if kind == "FILE_TRANSFER_PROTOCOL":
         payload = bytes(msg.payload)
-        return FtpRequest(payload[0] | payload[1] << 8, payload[3])
+        return FtpRequest(payload[0] | payload[1] << 8, payload[3], payload[2])
     if kind == "NAMED_VALUE_FLOAT":
         return NamedValue(_text(msg.name), msg.value, msg.time_boot_ms)
     if kind == "STATUSTEXT":   # lower MAV_SEVERITY is graver; anything graver is critical
@@ -278,10 +279,12 @@ class VehicleCodec(TelemetryEncoder, MavlinkCodec):
         return self.pack(self.mav.command_long_encode(*target, command, 0, *p))
 
     def ftp_nak(self, request: FtpRequest, target: tuple[int, int]) -> bytes:
-        """FTP NAK (opcode 129) of ``request``, error FileNotFound (10)."""
+        """FTP NAK (opcode 129) of ``request``, error FileNotFound (10), in its session
+        and with the next sequence number (as ArduPilot answers: MAVProxy matches a reply
+        to its operation by both, and falls back to PARAM_REQUEST_LIST at once)."""
         payload = [0] * 251
         seq = (request.seq + 1) % 65536
-        payload[0:8] = [seq & 0xFF, seq >> 8, 0, 129, 1, request.opcode, 0, 0]
+        payload[0:8] = [seq & 0xFF, seq >> 8, request.session & 0xFF, 129, 1, request.opcode, 0, 0]
         payload[12] = 10
         return self.pack(self.mav.file_transfer_protocol_encode(0, *target, payload))
 

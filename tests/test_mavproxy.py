@@ -1,9 +1,11 @@
 """With a real ground station: MAVProxy against a real-time run.
 
 MAVProxy (the test extra) is driven through its stdin as a person types (reduced
-module list: no terrain download, no network; parameter FTP off); every wait is
-bounded. Every vehicle is detected with its mode and arm state; ``param show``
-lists, ``param set`` sticks and is recorded; ``mode HOLD`` stops a vehicle and
+module list: no terrain download, no network; its FTP module on, as by default);
+every wait is bounded. Every vehicle is detected with its mode and arm state; the
+parameters come at once (the FTP refusal makes MAVProxy fall back to
+PARAM_REQUEST_LIST, no "FTP: request timed out"), for each vehicle selected; ``param
+show`` lists, ``param set`` sticks and is recorded; ``mode HOLD`` stops a vehicle and
 ``mode GUIDED`` resumes it; ``wp list`` returns its lane; arm/disarm acknowledged.
 """
 from __future__ import annotations
@@ -70,8 +72,7 @@ def test_mavproxy_watches_commands_and_tunes_the_fleet(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1", HOME=str(tmp_path))   # no ~/.mavproxy of the user
     mp = subprocess.Popen([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}",
                            f"--state-basedir={tmp_path}", "--target-system=1",
-                           "--default-modules=param,wp,mode,arm,misc,cmdlong",
-                           "--cmd=set param_ftp 0"], env=env, cwd=tmp_path, text=True, bufsize=1,
+                           "--default-modules=param,wp,mode,arm,misc,cmdlong,ftp"], env=env, cwd=tmp_path, text=True, bufsize=1,
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     out = tmp_path / "run"
     run = subprocess.Popen(
@@ -85,7 +86,13 @@ def test_mavproxy_watches_commands_and_tunes_the_fleet(tmp_path):
         for vid in (1, 2, 3):
             gcs.expect(rf"Detected vehicle {vid}:1 on link 0", 60, from_start=True)
         gcs.expect(r"GUIDED>", 30, from_start=True)               # the mode, by its Rover name
-        gcs.expect(r"Received \d+ parameters", 30, from_start=True)
+        gcs.expect(r"Received \d+ parameters", 10, from_start=True)   # FTP refused: at once
+        gcs.send("vehicle 2")                                      # each vehicle's, selected
+        gcs.expect(r"Received \d+ parameters", 10)
+        gcs.send("param show SYSID_THISMAV")
+        gcs.expect(r"SYSID_THISMAV\s+2\.0", 10)                   # C-cast: the number itself
+        gcs.send("vehicle 1")
+        gcs.expect(r"Set vehicle 1", 10)
         gcs.send("param show INL_K_U")
         gcs.expect(r"INL_K_U\s+1500\.0", 10)
         gcs.send("param set INL_K_U 1650")
@@ -117,6 +124,7 @@ def test_mavproxy_watches_commands_and_tunes_the_fleet(tmp_path):
             if p.poll() is None:
                 p.kill()
         mp.communicate(timeout=30)
+    assert not [line for line in gcs.lines if "FTP: request timed out" in line]
     metrics = json.loads((out / "metrics.json").read_text())
     assert [(c["vehicle"], c["name"], c["new"]) for c in metrics["param_changes"]] == \
         [(1, "INL_K_U", 1650.0)]

@@ -72,6 +72,7 @@ def _is(kind, sysid):
 def realtime_run(tmp_path):
     gcs = Gcs()
     out = tmp_path / "run"
+    gcs.started = time.time()
     proc = subprocess.Popen(
         [sys.executable, "-m", "cpf.cli", "run", str(PAPER / "strategy2-event.toml"),
          "--mode", "realtime", "--duration", "40", "--out", str(out), "--quiet", "--no-plots",
@@ -90,6 +91,7 @@ def realtime_run(tmp_path):
 
 def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run):
     gcs, proc, out = realtime_run
+    started = gcs.started
     for vid in (1, 2, 3):   # every vehicle shows up armed, in GUIDED, with its real mode
         hb = gcs.recv(lambda m, v=vid: _is("HEARTBEAT", v)(m) and m.get_srcComponent() == 1
                       and m.base_mode & ARMED, timeout_s=60)
@@ -184,6 +186,29 @@ def test_a_ground_station_watches_commands_and_tunes_every_vehicle(realtime_run)
     assert refused["commands"]["command_unsupported"] == 1 and refused["ftp"] == {"not_served": 1}
     assert refused["commands"]["set_mode_denied"] == 1 and metrics["refused_params"] == 1
     print(f"HOLD: water speed < 0.1 m/s after {stop_s:.1f} s")
+    _gcs_tlog_reads_right(out / "mavlink" / "gcs-1.tlog", started)
+
+
+def _gcs_tlog_reads_right(path, started: float) -> None:
+    """The ground-station link's tlog as pymavlink's tools read it: wall-clock stamps,
+    each message once (HEARTBEAT at 1 Hz), the GCS's requests but none of the companion's
+    frames, and the modes as
+    they were (mavflightmodes' way: mavutil's flightmode of the vehicle's heartbeats)."""
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(path))
+    modes, stamps, beats, components = [], [], 0, set()
+    while (m := log.recv_match()) is not None:
+        stamps.append(m._timestamp)
+        components.add((m.get_srcSystem(), m.get_srcComponent()))
+        if m.get_type() == "HEARTBEAT":
+            beats += m.get_srcSystem() == 1
+            if not modes or modes[-1] != log.flightmode:
+                modes.append(log.flightmode)
+    assert started <= stamps[0] and stamps[-1] <= time.time() and stamps == sorted(stamps)
+    span = stamps[-1] - stamps[0]
+    assert components == {(1, 1), (255, 190)}     # the vehicle and the GCS, never the companion
+    assert 0.8 * span <= beats <= 1.2 * span + 2
+    assert modes[-3:] == ["GUIDED", "HOLD", "GUIDED"]
 
 
 def test_signed_gcs_link_answers_only_signed_requests(tmp_path):

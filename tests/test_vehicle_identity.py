@@ -243,3 +243,15 @@ def test_sys_status_tells_the_simulated_sensors_and_no_battery():
                                       codec.system_time(5, 1.7e9)])
     assert state.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
     assert altitude.altitude_relative == 0.0 and clock.time_unix_usec == 1_700_000_000_000_000
+
+
+def test_an_ftp_request_gets_a_nak_in_its_own_session_so_mavproxy_falls_back_at_once():
+    server, _ = _server("submarine")
+    request = [5, 0, 172, 4, 0, 0, 0, 0] + [0] * 243           # seq 5, session 172, OpenFileRO
+    nak, = _send(server, lambda m: m.file_transfer_protocol_encode(0, 1, 1, request))
+    assert (nak.target_system, nak.target_component) == GCS
+    assert list(nak.payload[:6]) == [6, 0, 172, 129, 1, 4] and nak.payload[12] == 10
+    hostile = [255, 255, 255, 255, 255, 255, 255, 255] + [255] * 243
+    nak, = _send(server, lambda m: m.file_transfer_protocol_encode(0, 1, 1, hostile))
+    assert list(nak.payload[:6]) == [0, 0, 255, 129, 1, 255]  # seq wraps; never served
+    assert server.refusals["ftp"] == {"not_served": 2}

@@ -21,8 +21,10 @@ again, and so does silence (a lost datagram is re-sent, not waited for). Real ti
 a fixed-rate loop at the plant rate applies the newest accepted setpoint; its clock
 starts at the autopilot's first setpoint. Companion telemetry (HEARTBEAT,
 GLOBAL_POSITION_INT, ATTITUDE) goes out in sim time; the ground station's streams are
-paced to the wall clock in every mode (its tlog keeps sim time). Everything both links
-carry is logged to ``mavlink/fc-<id>.tlog``. Ground truth stays in this process and
+paced to the wall clock in every mode. Everything the companion link carries is logged
+to ``mavlink/fc-<id>.tlog`` (sim time plus ``mavlink.tlog_epoch_s``), everything the
+ground-station link carries to ``mavlink/gcs-<id>.tlog`` (the wall clock: the log a
+ground station keeps, each message once, no companion traffic). Ground truth stays in this process and
 goes to ``raw/plant-<id>.f64`` (runtime/node_io.py) for the metrics only.
 """
 from __future__ import annotations
@@ -86,7 +88,8 @@ class PlantProcess(Node):
         (run_dir / "mavlink").mkdir(parents=True, exist_ok=True)
         self.tlog = TlogWriter(run_dir / "mavlink" / f"fc-{vehicle_id}.tlog",
                                scn.mavlink.tlog_epoch_s * 1_000_000)
-        sim_us = lambda: self.node.t_us  # noqa: E731 - the tlogs' clock
+        sim_us = lambda: self.node.t_us  # noqa: E731 - the companion tlog's clock
+        self.gcs_tlog = None
         signing = link_signing(loaded, run_dir, vehicle_id)
         peer = autopilot_address(scn, vehicle_id)
         self.links = {"companion": FcLink(
@@ -96,11 +99,14 @@ class PlantProcess(Node):
             bridge=stock, gcs_systems=scn.gcs_systems(), **signing.get("companion", {}))}
         gcs = gcs_address(scn)
         if gcs is not None:
+            self.gcs_tlog = TlogWriter(run_dir / "mavlink" / f"gcs-{vehicle_id}.tlog", 0)
+            wall_us = lambda: round(time.time() * 1e6)  # noqa: E731 - UNIX time [s] -> [us]
             self.links["gcs"] = FcLink(
                 "gcs", vehicle_id,
                 # from the address that reaches the GCS (plant_host may be this boat's
                 # loopback, which cannot send to a GCS on another host)
-                UdpEndpoint(source_address_for(gcs[0]), 0, *gcs, tap=self.tlog, tap_clock=sim_us),
+                UdpEndpoint(source_address_for(gcs[0]), 0, *gcs, tap=self.gcs_tlog,
+                            tap_clock=wall_us),
                 VehicleCodec(vehicle_id, PLANT_COMPONENT, vtype, stock), fixed_peer=gcs,
                 gcs_systems=scn.gcs_systems(), **signing.get("gcs", {}))
         rates = {"companion": StreamRates(dict(self.face.companion_rates)),
@@ -402,5 +408,7 @@ class PlantProcess(Node):
         for link in self.links.values():
             link.close()
         self.tlog.close()
+        if self.gcs_tlog is not None:
+            self.gcs_tlog.close()
         if self.truth_pub is not None:
             self.truth_pub.close()

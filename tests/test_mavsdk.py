@@ -130,6 +130,14 @@ def test_mavsdk_health_is_all_ok(mavsdk_run):
         assert health.is_global_position_ok and health.is_home_position_ok and health.is_armable
         gps = tel.gps_info()
         assert gps.fix_type.name == "FIX_3D" and gps.num_satellites > 0
+    tel = run.plugin(Telemetry, 1)     # the streams MAVSDK asks for by SET_MESSAGE_INTERVAL
+    tel.set_rate_altitude(1.0)
+    tel.set_rate_odometry(2.0)
+    tel.set_rate_landed_state(1.0)
+    assert _until("ALTITUDE", lambda: tel.altitude().altitude_relative_m == 0.0, 5)
+    assert _until("ODOMETRY", lambda: tel.odometry().time_usec > 0, 5)
+    assert _until("EXTENDED_SYS_STATE", lambda: tel.landed_state().name == "ON_GROUND", 5)
+    assert not tel.in_air()
 
 
 def test_mavsdk_reads_and_sets_float_and_integer_parameters(mavsdk_run):

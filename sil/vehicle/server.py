@@ -2,7 +2,9 @@
 
 Wiring only (docs/design.md section 3): typed requests from comms/mavlink_vehicle.py go
 to the FlightController (sil/vehicle/flight_controller.py) and the mission store; every
-answer is a packet for the link the request came on. Events of the state machine
+answer is a packet for the link the request came on. Commands are
+sil/vehicle/commands.py's (each done or refused), the mission protocol
+sil/vehicle/mission_service.py's (as ArduPilot serves it: item 0 home). Events of the state machine
 (arming, mode changes, failsafes, refusals) become STATUSTEXT on every link.
 
 Every refusal is counted by kind and reason (``refusals``, metrics.json ``refusals``):

@@ -125,7 +125,6 @@ FILES = {
     "test_rejoin.py": MULTI,              # a realtime fleet of standalone nodes, one restarted
     "test_mavproxy_bridge.py": MULTI,     # MAVProxy bridging a stock face, realtime
     "test_netns_fleet.py": MULTI,         # a fleet across network namespaces, real time
-    "test_stock_surge_model.py": MULTI,   # a realtime run of stock-boat faces on the surge model
 }
 TESTS = {
     ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
@@ -179,7 +178,7 @@ NOT_UNIT_FIXTURES = {
 # On the wall clock: whole files, and tests of files otherwise not.
 REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_mavsdk.py",
                   "test_vehicle_gcs.py", "test_rejoin.py", "test_mavproxy_bridge.py",
-                  "test_netns_fleet.py", "test_stock_surge_model.py"}
+                  "test_netns_fleet.py"}
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
     ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),

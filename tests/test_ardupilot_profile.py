@@ -9,6 +9,7 @@ to keep CI short; every wait is bounded.
 from __future__ import annotations
 
 import json
+import tomllib
 import os
 import signal
 import subprocess
@@ -40,10 +41,14 @@ def test_stock_boats_follow_the_mission_as_well_as_our_plant(tmp_path):
     # bounds: path following within 0.5 m, formation within 1 m of our profile's run
     assert stock["pf_error_final_m"] < sil["pf_error_final_m"] + 0.5
     assert stock["formation_error_final_m"] < sil["formation_error_final_m"] + 1.0
-    # the estimated surge leaves the along-heading current unobserved on straight legs
-    # (autopilot/core/observer.py:surge_from_ground_velocity): 0.17 m/s against 0.017
-    assert stock["current_error_final_mps"] < 0.3
-    assert stock["broadcasts_total"] > 0
+    # without a water-speed sensor, on the surge model (ardupilot.water_speed = "model",
+    # the default; docs/observers.md "Without a water-speed sensor"): the current within
+    # 0.05 m/s (0.15-0.2 with the ground-velocity estimate, 0.016 with our plant's
+    # measured surge), the broadcasts within 1.5 x those of our plant
+    resolved = tomllib.loads((tmp_path / "stock" / "scenario.resolved.toml").read_text())
+    assert resolved["ardupilot"]["water_speed"] == "model"
+    assert stock["current_error_final_mps"] < 0.05
+    assert 0 < stock["broadcasts_total"] <= 1.5 * sil["broadcasts_total"]
     logs = {i: (tmp_path / "stock" / "logs" / f"autopilot-{i}.log").read_text() for i in (1, 2, 3)}
     for log in logs.values():
         assert "Arm: System not initialised" in log and "Flight mode change failed" in log

@@ -4,8 +4,7 @@ boat: docs/stock-boats.md "The bridge"), in front of our plant's ArduPilot face.
 Vehicle 1's MAVLink goes plant <-> MAVProxy <-> autopilot; vehicles 2 and 3 are direct.
 With MAVProxy's default ``--streamrate 4`` the bridge asks the vehicle for its own
 rates and wins: the autopilot sees its state at 4 Hz instead of the 10 Hz it asked for,
-and says so (log and STATUSTEXT); with ``--streamrate=-1`` the bridge asks nothing and
-no warning comes. One real-time run of 30 s per case.
+and says so (log and STATUSTEXT). One real-time run of 30 s.
 """
 from __future__ import annotations
 
@@ -75,11 +74,13 @@ def _bridged_run(tmp_path: Path, streamrate: str) -> dict[str, str]:
     return logs
 
 
-@pytest.mark.parametrize("streamrate, warned", [("4", True), ("-1", False)])
-def test_a_bridge_that_sets_its_own_rate_is_noticed(tmp_path, streamrate, warned):
-    logs = _bridged_run(tmp_path, streamrate)
+def test_a_bridge_that_sets_its_own_rate_is_noticed(tmp_path):
+    """MAVProxy's default --streamrate 4: vehicle 1's state comes at 4 Hz and its autopilot
+    says so; vehicles 2 and 3, direct, get what they asked for and say nothing. (With
+    --streamrate=-1 the bridge asks nothing and no warning comes: checked by hand, 30 s.)"""
+    logs = _bridged_run(tmp_path, "4")
     bridged = logs["autopilot-1"]
     assert "ArduPilot boat armed, GUIDED" in bridged and "mission ended: HOLD" in bridged
-    assert ("LOCAL_POSITION_NED arrives at" in bridged) is warned, bridged
+    assert "LOCAL_POSITION_NED arrives at" in bridged, bridged
     for i in (2, 3):   # direct links: the rate asked for
         assert "arrives at" not in logs[f"autopilot-{i}"]

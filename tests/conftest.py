@@ -263,3 +263,12 @@ def _unit_starts_nothing(request, monkeypatch):
     if zenoh is not None:
         monkeypatch.setattr(zenoh, "open", lambda *a, **k: refuse("a Zenoh session"))
     yield
+
+
+@pytest.fixture
+def handlers():
+    """A node command installs its stop handlers in this process: put them back."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, h in saved.items():
+        signal.signal(s, h)

@@ -6,7 +6,6 @@ test's directory (the current directory of every command here)."""
 from __future__ import annotations
 
 import os
-import signal
 from pathlib import Path
 
 import pytest
@@ -160,15 +159,6 @@ def place(tmp_path, monkeypatch):
     inputs = tmp_path / "in"
     inputs.mkdir()
     return inputs, cwd
-
-
-@pytest.fixture
-def handlers():
-    """A node command installs its stop handlers in this process: put them back."""
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    yield
-    for s, h in saved.items():
-        signal.signal(s, h)
 
 
 def refused(capsys, code: int, words, before: set[str], root: Path) -> None:

@@ -377,15 +377,6 @@ def test_a_node_without_its_zid_file_says_so(tmp_path, capsys):
     assert capsys.readouterr().err == ""
 
 
-@pytest.fixture
-def handlers():
-    """A node command installs its stop handlers in this process: put them back."""
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    yield
-    for s, h in saved.items():
-        signal.signal(s, h)
-
-
 def test_a_node_with_a_garbage_zid_file_exits_2_before_any_session(tmp_path, capsys, handlers):
     cred = tmp_path / "cred"
     generate(cred, (1, 2, 3))                                    # the paper scenario's fleet

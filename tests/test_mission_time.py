@@ -144,3 +144,12 @@ def test_a_resumed_node_puts_its_target_where_its_vehicle_is():
     assert [m.seq for m in outbox] == [42]   # owed at once, numbered on from the fleet's
     assert outbox[0].gamma == pytest.approx(node.gamma)
 
+
+
+@pytest.mark.parametrize("t_us, tick", [(0, 0), (99_999, 0), (1_234_567, 12), (-5, 0),
+                                        (10**15, 299), (2**32 * 1000, 299)])
+def test_a_first_setpoint_starts_the_vehicle_clock_within_the_run(t_us, tick):
+    """A vehicle joining a mission under way starts at its first setpoint's stamp; a
+    stamp beyond the run (garbled, forged) cannot take it past the run's last tick."""
+    from sil.vehicle.waits import start_tick
+    assert start_tick(t_us, 100_000, 300) == tick

@@ -12,9 +12,16 @@ RESEND_S = 0.05   # on silence, the last measurement again after this long (both
 LINGER_S, LINGER_MAX_S = 1.0, 15.0   # a stock face after the run: until its companion is quiet
 
 
+def start_tick(t_us: int, dt_us: int, n_ticks: int) -> int:
+    """The tick a first setpoint stamped ``t_us`` starts the vehicle's clock at: its own,
+    within the run (a stamp past the run's last tick, forged or garbled, starts the last
+    one; a negative one, tick 0)."""
+    return max(0, min(t_us // dt_us, n_ticks - 1))
+
+
 def first_setpoint(plant) -> None:
     """Real time starts when the autopilot sends its first setpoint (after arming,
-    GUIDED and the mission epoch: autopilot/process.py ``join_mission``): until then
+    GUIDED and the mission epoch: autopilot/joining.py ``join_mission``): until then
     the vehicle holds at t = 0, serves its links and repeats measurement 0, so a
     slow-starting autopilot misses no tick; its HEARTBEATs keep the wait alive (the
     fleet may wait for its last vehicle). A first setpoint stamped t_k > 0 (an
@@ -30,7 +37,7 @@ def first_setpoint(plant) -> None:
         return plant.companion_heard != heard
     plant.wait("setpoint from the autopilot", lambda: bool(got), poll,
               stall_s=plant.stall_s + plant.face.boot_extra_s)
-    k0 = max(0, min(got[0].t_us // plant.dt_us, plant.n_ticks - 1))
+    k0 = start_tick(got[0].t_us, plant.dt_us, plant.n_ticks)
     if k0 > 0:   # the mission is under way: the vehicle's clock joins it
         plant.node.t_us = k0 * plant.dt_us
         plant.rt_step = k0 * plant.node.steps_per_tick - 1
@@ -42,6 +49,8 @@ def first_setpoint(plant) -> None:
 
 
 def linger(plant) -> None:
+    """A stock face after its last tick: serve the links until the companion has been
+    quiet LINGER_S (at most LINGER_MAX_S), as a Rover that goes on after the run would."""
     end, quiet = time.monotonic() + LINGER_MAX_S, time.monotonic() + LINGER_S
     link = plant.links["companion"]
     while time.monotonic() < min(end, quiet):

@@ -153,3 +153,16 @@ def test_a_first_setpoint_starts_the_vehicle_clock_within_the_run(t_us, tick):
     stamp beyond the run (garbled, forged) cannot take it past the run's last tick."""
     from sil.vehicle.waits import start_tick
     assert start_tick(t_us, 100_000, 300) == tick
+
+
+def test_a_restarted_router_takes_up_only_an_epoch_its_ready_agrees_with():
+    """A router started again takes the mission epoch from the vehicles' READYs (epoch,
+    tick); one whose tick does not fit it (forged, or a stale run's) is not taken."""
+    start = MissionStart([1, 2, 3], timeout_s=60.0)
+    wall = EPOCH + 70.0                                   # 70 s into the mission, dt 0.1 s
+    assert start.adopt({2: (EPOCH - 3600.0, 700)}, wall, 0.1) is None   # an hour off
+    assert start.adopt({2: (EPOCH + 50.0, 700)}, wall, 0.1) is None     # its tick says 70 s
+    assert start.epoch is None and not start.adopted
+    assert start.adopt({2: (EPOCH - 3600.0, 700), 3: (EPOCH, 698)}, wall, 0.1) == EPOCH
+    assert start.adopted and start.decide(wall + 100.0) == EPOCH      # for good
+    assert start.adopt({1: (EPOCH + 1.0, 710)}, wall + 1.0, 0.1) == EPOCH

@@ -98,3 +98,31 @@ def test_the_refusal_reason_is_the_one_that_belongs_to_it():
     up = _bring_up([(10.1, 3, "Throttle failsafe on"), (10.2, 6, "GPS 1: detected")])
     assert up.reason(CMD_ARM_DISARM) == "Throttle failsafe on"   # the gravest, lacking words
     assert _bring_up([(9.0, 4, "Arm: old")]).reason(CMD_ARM_DISARM) is None
+
+
+def test_the_companions_texts_reach_a_gcs_whole_and_a_flood_is_counted():
+    """The vehicle forwards its companion's STATUSTEXTs to a ground station, put back
+    together; more than TEXTS_PER_S in a second of sim time are counted, not forwarded."""
+    import time
+
+    from comms.mavlink_vehicle import Text
+    from comms.statustext import chunks
+    from runtime.config import load_scenario
+    from sil.vehicle.build import flight_controller
+    from sil.vehicle.firmware.streams import StreamRates
+    from sil.vehicle.server import TEXTS_PER_S, VehicleServer
+    from conftest import PAPER
+    loaded = load_scenario(PAPER / "strategy2-event.toml")
+    codecs = {n: VehicleCodec(1, 1, "submarine") for n in ("companion", "gcs")}
+    server = VehicleServer(flight_controller(loaded, 1), codecs,
+                           {n: StreamRates({}) for n in codecs}, wall=time.monotonic)
+    for text_id, seq, raw in chunks(HANDOVER, 3):
+        server.handle("companion", Text("warning", raw.decode(), text_id, seq), (1, 191), 1.0)
+    for i in range(3 * TEXTS_PER_S):                  # a flood within the same second
+        server.handle("companion", Text("info", f"news {i}"), (1, 191), 1.5)
+    asm = TextAssembler()
+    got = [t for m in _decode(server.take("gcs")) for t in asm.feed(1, *text_chunk(m), m.text)]
+    assert got[0] == HANDOVER and len(got) == TEXTS_PER_S
+    assert server.refusals["texts"]["rate"] == 2 * TEXTS_PER_S + 1
+    server.handle("companion", Text("info", "a second later"), (1, 191), 2.6)
+    assert [m.text for m in _decode(server.take("gcs"))] == ["a second later"]

@@ -63,6 +63,9 @@ def test_minimal_scenario_gets_defaults(tmp_path):
     ("[run]\nplant_rate_hz = 5.0", ["run.plant_rate_hz = 5.0", "whole multiple"]),
     ("[run]\nplant_rate_hz = 30.0", ["run.plant_rate_hz = 30.0", "microseconds"]),
     ("[coordination]\nmode = 'periodic'\nperiodic_rate_hz = 3.0", ["periodic_rate_hz", "3.0"]),
+    ("[run]\nfleet_start_timeout_s = 0.0", ["'run.fleet_start_timeout_s'", "greater than 0"]),
+    ("[run]\nfleet_start_timeout_s = 1e9", ["'run.fleet_start_timeout_s'", "less than or equal to 3600"]),
+    ("[ardupilot]\nend_mode = 'DISARM'", ["'ardupilot.end_mode'", "DISARM", "HOLD"]),
 ])
 def test_bad_values_name_key_and_value(tmp_path, head, words):
     msg = error(scenario(tmp_path, head))

@@ -49,6 +49,7 @@ from autopilot.core.observer import surge_from_ground_velocity
 from autopilot.plausibility import MAX_RANGE_M, MAX_SPEED_MPS, MAX_YAW_RATE_RPS
 from autopilot.profiles.stream_rate import StreamRate
 from comms.mavlink_codec import PLANT_COMPONENT, local_from_global
+from comms.mavlink_modes import FIRMWARE_MODES
 from comms.mavlink_vehicle import CMD_DO_SET_MODE, CUSTOM_MODES, MODE_FLAG_ARMED, STREAM_NUMBERS
 from runtime.clock import FixedRateLoop
 from runtime.node_io import Stalled
@@ -197,8 +198,9 @@ def run_stock(proc) -> dict:
                 state_rejected=proc.stock.rejected, state_rate_hz=rate.rates)
 
 
-# ArduPilot Rover's custom modes a run may end in (Rover's mode numbers)
-END_MODES = {"HOLD": 4, "LOITER": 5, "RTL": 11, "SMART_RTL": 12}
+# ArduPilot Rover's custom modes a run may end in: their numbers from Rover's mode list
+END_MODES = {name: number for number, name in FIRMWARE_MODES["surface_boat"].items()
+             if name in ("HOLD", "LOITER", "RTL", "SMART_RTL")}
 END_S = 5.0     # the end mode's COMMAND_ACK must come within this (re-sent on silence)
 
 

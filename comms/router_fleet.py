@@ -6,8 +6,9 @@ silent, who came back, who restarted (docs/design.md section 12, docs/deployment
   epoch is decided once the fleet is up (the router's clock, ``t0``, moves to it and
   every vehicle is told), or taken up from the vehicles' READYs by a router started
   again while the mission goes on; every CLOCK_EVERY_S each vehicle is told again.
-- **Silence**: a vehicle not heard for ``timeout_s`` (after it was first heard) is lost:
-  recorded, and each neighbour gets a LOST message; heard again, it ``rejoined``.
+- **Silence**: a vehicle not heard for ``timeout_s`` (after it was first heard), or not
+  up when the mission starts without it, is lost: recorded, and each neighbour gets a
+  LOST message; heard again, it ``rejoined``.
 - **Restarts**: a HELLO from a vehicle that had run is a restart. A rejoin or a restart
   is recorded, and JOINED goes both ways: each neighbour owes the vehicle its gamma and
   the vehicle owes each neighbour its own.
@@ -41,6 +42,11 @@ class FleetWatch:
     def mission_s(self) -> float:
         return time.monotonic() - self.t0
 
+    def stamp_s(self) -> float:
+        """A notice's time tag: the mission time, 0 before the epoch (a tag is never
+        negative: receivers refuse one)."""
+        return max(0.0, self.mission_s())
+
     def answer_hellos(self) -> None:
         """The HELLOs the core has taken since the last call (module docstring)."""
         wall = time.time()
@@ -73,6 +79,8 @@ class FleetWatch:
                   + (f"starting without vehicles {missing}: not up in "
                      f"{mission.timeout_s:g} s)" if missing else "every vehicle is up)"),
                   flush=True)
+            for i in missing:   # lost until heard: the run does not wait for them to end
+                self.lose(i, f"not up in {mission.timeout_s:g} s")
         targets = hellos
         if epoch is not None and (not decided or time.monotonic() - self.last_clock >= CLOCK_EVERY_S):
             self.last_clock = time.monotonic()
@@ -90,7 +98,7 @@ class FleetWatch:
 
     def rejoin(self, i: int, event: str) -> None:
         """Vehicle i restarted or came back: recorded, and JOINED both ways."""
-        t_s = self.mission_s()
+        t_s = self.stamp_s()
         self.events.append({"vehicle": i, "t_s": round(t_s, 3), "event": event})
         print(f"router: vehicle {i} {event}; telling {list(self.neighbours_of[i])}", flush=True)
         notice = len(self.events)   # increasing: a later notice is not a duplicate
@@ -100,21 +108,25 @@ class FleetWatch:
 
     def watch_silence(self) -> None:
         """Lost and rejoined vehicles (module docstring)."""
-        now, t_s = time.monotonic(), self.mission_s()
-        for i, heard in self.heard.items():
+        now = time.monotonic()
+        for i, heard in list(self.heard.items()):
             if i in self.lost:
                 if heard > now - self.timeout_s and heard >= self.lost[i]:
                     del self.lost[i]
                     self.rejoin(i, "rejoined")
             elif now - heard > self.timeout_s:
-                self.lost[i] = now
-                self.events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "lost"})
-                nbs = self.neighbours_of[i]
-                print(f"router: vehicle {i} lost (silent for {self.timeout_s:g} s); "
-                      f"telling {list(nbs)}", flush=True)
-                notice = len(self.events)   # increasing: a later loss is not a duplicate
-                for j in nbs:
-                    self.link.deliver(j, encode(GammaMessage(i, notice, t_s, 0.0, LOST, dst=j)))
+                self.lose(i, f"silent for {self.timeout_s:g} s")
+
+    def lose(self, i: int, why: str) -> None:
+        """Vehicle i is lost: recorded, and each neighbour told (a LOST message)."""
+        t_s = self.stamp_s()
+        self.lost[i] = time.monotonic()
+        self.events.append({"vehicle": i, "t_s": round(t_s, 3), "event": "lost"})
+        nbs = self.neighbours_of[i]
+        print(f"router: vehicle {i} lost ({why}); telling {list(nbs)}", flush=True)
+        notice = len(self.events)   # increasing: a later loss is not a duplicate
+        for j in nbs:
+            self.link.deliver(j, encode(GammaMessage(i, notice, t_s, 0.0, LOST, dst=j)))
 
     def all_lost(self) -> bool:
         return bool(self.lost) and len(self.lost) == len(self.ids)

@@ -166,3 +166,24 @@ def test_a_restarted_router_takes_up_only_an_epoch_its_ready_agrees_with():
     assert start.adopt({2: (EPOCH - 3600.0, 700), 3: (EPOCH, 698)}, wall, 0.1) == EPOCH
     assert start.adopted and start.decide(wall + 100.0) == EPOCH      # for good
     assert start.adopt({1: (EPOCH + 1.0, 710)}, wall + 1.0, 0.1) == EPOCH
+
+
+def test_a_vehicle_not_up_when_the_mission_starts_is_lost_until_heard(monkeypatch):
+    """The router starts the mission without a vehicle that never said HELLO (its start
+    timeout): that one is lost, its neighbours told, so the run's end does not wait for
+    it; when it comes up later, it rejoins."""
+    from types import SimpleNamespace
+
+    from comms.messages import LOST, decode
+    from comms.router_fleet import FleetWatch
+    sent = []
+    link = SimpleNamespace(deliver=lambda dst, payload: sent.append((dst, decode(payload))))
+    core = SimpleNamespace(hellos=[1, 2], ready={}, epochs={}, last_seq={})
+    fleet = FleetWatch([1, 2, 3], {1: (2, 3), 2: (1,), 3: (1,)}, timeout_s=5.0,
+                       start_timeout_s=0.0, dt_us=100_000, core=core, link=link)
+    fleet.answer_hellos()
+    assert fleet.mission.epoch is not None and set(fleet.lost) == {3}
+    assert [(dst, m.sender) for dst, m in sent if m.kind == LOST] == [(1, 3)]
+    fleet.heard[3] = __import__("time").monotonic() + 1.0   # it comes up
+    fleet.watch_silence()
+    assert fleet.lost == {} and [e["event"] for e in fleet.events] == ["lost", "rejoined"]

@@ -23,7 +23,7 @@ import tomli_w
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 from fleet import fleet_scenario  # noqa: E402
-from netns_fleet import NetnsFleet, namespaces_available  # noqa: E402
+from netns_harness import NetnsFleet, namespaces_available  # noqa: E402
 
 CONTINUOUS = ROOT / "configs" / "paper" / "strategy2-continuous.toml"
 DURATION_S = 24.0     # the run, real time

@@ -217,7 +217,9 @@ def test_hostile_frames_change_nothing_and_are_counted(tmp_path):
     try:
         m = _under_fire(tmp_path, base,
                         lambda stop: _flood(base, tmp_path / "lock", gcs, stop, sent, 100),
-                        ["--duration", "40", "--seed", "2", "--quiet", "--no-plots"],
+                        # long enough that the router's progress (written every 0.5 s of
+                        # wall time) shows tick 100 before the lockstep run ends
+                        ["--duration", "120", "--seed", "2", "--quiet", "--no-plots"],
                         "--set", f"endpoints.gcs=udp:127.0.0.1:{gcs.getsockname()[1]}")
     finally:
         gcs.close()

@@ -77,11 +77,15 @@ def run_command(args) -> int:
     hook = sys.unraisablehook
     try:
         return _run(args)
+    except KeyboardInterrupt:   # before the run's own handling began (the loading, the checks)
+        print("cpf: interrupted before the run started", file=sys.stderr)
+        return 128 + _STOP["signum"]
     finally:
         for n, handler in saved.items():
             signal.signal(n, handler)
         sys.unraisablehook = hook
         STOPS["signum"], STOPS["handled"] = None, False
+        _STOP["signum"] = signal.SIGINT
 
 
 def _run(args) -> int:

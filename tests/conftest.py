@@ -100,6 +100,7 @@ FILES = {
     "test_identify_surge.py": UNIT,       # tools/identify_surge.py on synthetic tlogs
     "test_keys.py": UNIT,                 # cpf keys in process; its router test is listed in TESTS
     "test_collect_inputs.py": UNIT,       # cpf collect of node directories made in process
+    "test_acoustic_physics.py": UNIT,     # acoustic link physics and modem profiles: pure
     # mostly in process; the tests below that start a process are listed in TESTS
     "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,
     "test_plots.py": UNIT, "test_run_recording.py": UNIT, "test_sweep.py": UNIT,

@@ -49,7 +49,7 @@ def test_francois_garrison_matches_the_published_check_values(t_c, s_ppt, f_khz,
 
 def test_francois_garrison_agrees_with_thorp_in_thorps_water():
     # Thorp was fitted to ~4 °C, 35 ppt water: over 1-50 kHz the two agree within 20 %
-    # (Thorp is 5-15 % higher here).
+    # (Thorp is 4-16 % higher here).
     for f_khz in (1, 2, 5, 10, 15, 20, 25, 30, 40, 50):
         fg = ap.francois_garrison_absorption_db_per_km(f_khz, 4.0, 35.0, depth_m=50.0)
         assert 1 / 1.2 < ap.thorp_absorption_db_per_km(f_khz) / fg < 1.2, f_khz

@@ -1,8 +1,11 @@
-"""The channel model of a scenario: topology, then seeded impairments per directed link."""
+"""The channel model of a scenario: topology, then seeded impairments per directed link,
+or (``[channel] medium = "acoustic"``) the shared acoustic medium with the same seeded
+stream per directed link."""
 from __future__ import annotations
 
 import numpy as np
 
+from comms.acoustic_medium import AcousticMedium, AcousticSettings
 from comms.channel import Channel
 from comms.impairments import (BernoulliLoss, DistanceDelay, FixedDelay, GilbertElliottLoss,
                                Link, NoLoss, ScheduledDelay, TruncatedNormalDelay, UniformDelay)
@@ -37,6 +40,9 @@ def link_from(cfg, rng: np.random.Generator) -> Link:
 
 
 def uses_distance(scn) -> bool:
+    """The channel needs the plants' true positions (distance delays, the acoustic medium)."""
+    if scn.channel.medium == "acoustic":
+        return True
     cfgs = [scn.channel, *scn.channel.links]
     models = [c.delay.model for c in cfgs] + [p.delay.model for c in cfgs for p in c.delay_schedule]
     return "distance" in models
@@ -55,8 +61,26 @@ def effective_link(default, override):
     return default.model_copy(update={k: getattr(override, k) for k in keys})
 
 
+def link_rng(scn, src: int, dst: int) -> np.random.Generator:
+    """The seeded random stream of the directed link src -> dst."""
+    return np.random.default_rng(np.random.SeedSequence([scn.run.seed, STREAM_CHANNEL, src, dst]))
+
+
+def acoustic_settings(cfg, vehicle_ids) -> AcousticSettings:
+    """``[channel.acoustic]`` (runtime/config_acoustic.py) as the medium's settings."""
+    return AcousticSettings(cfg.profile(), cfg.mac, tuple(cfg.order) or tuple(sorted(vehicle_ids)),
+                            cfg.slot_s, cfg.guard_s, cfg.encoding, cfg.capture, cfg.spreading_k,
+                            cfg.shipping, cfg.wind_mps, cfg.sound_speed_mps)
+
+
 def channel_from_scenario(scn, positions=None) -> Channel:
     recipients = delivery_sets(scn.neighbours_of(), scn.coordination.estimator)
+    if scn.channel.medium == "acoustic":
+        ids = [v.id for v in scn.vehicles]
+        rngs = {(src, dst): link_rng(scn, src, dst) for src, dsts in recipients.items()
+                for dst in dsts}
+        return AcousticMedium(recipients, ids, rngs, acoustic_settings(scn.channel.acoustic_cfg(), ids),
+                              positions)
     overrides = {(l.src, l.dst): l for l in scn.channel.links}
     links = {}
     for src, dsts in recipients.items():

@@ -289,6 +289,15 @@ class RouterProcess(Node):
         if self.clock is not None:
             self.clock.close()
 
+    def acoustic_end_s(self) -> float:
+        """The end [s] of the run the acoustic summary covers: the end's time (as the
+        in-process run's), else the last tick released (lockstep) or the mission time."""
+        if self.end_summary is not None and self.end_summary.get("t_s") is not None:
+            return self.end_summary["t_s"]
+        if self.clock is not None:
+            return max(0, self.core.released_tick) * self.dt_us * 1e-6
+        return max(0.0, self.fleet.mission_s())
+
     def report(self, loop: dict | None, ended: str) -> None:
         """The ledger's rest to router.jsonl, the counters to raw/router.json."""
         run_dir = Path(self.run_dir)
@@ -306,6 +315,9 @@ class RouterProcess(Node):
                      clock=self.clock.stats() if self.clock is not None else {},
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,
                      delivery_lateness_p99_ms=1e3 * late[int(0.99 * (len(late) - 1))] if late else 0.0)
+        channel = self.core.channel
+        if hasattr(channel, "acoustic_summary"):   # [channel] medium = "acoustic"
+            stats["acoustic"] = channel.acoustic_summary(self.acoustic_end_s())
         raw = run_dir / "raw"
         raw.mkdir(parents=True, exist_ok=True)
         (raw / "router.json").write_text(json.dumps(stats, indent=1, sort_keys=True))

@@ -18,6 +18,7 @@ from pydantic import Field, ValidationError, model_validator
 from autopilot.core.path_shapes import lane_fold
 # the sections live in their own modules; Scenario (here) assembles them
 from runtime.config_base import Section
+from runtime.config_acoustic import check_acoustic
 from runtime.config_channel import ChannelCfg
 from runtime.config_control import CoordinationCfg, InnerLoopCfg, ObserverCfg, OuterLoopCfg
 from runtime.config_errors import format_validation_error
@@ -84,6 +85,7 @@ class Scenario(Section):
         if not _connected(ids, self.topology.edges):
             raise ValueError(f"topology.edges = {self.topology.edges}: the graph must be "
                              "connected, or the fleet cannot coordinate (L_2 = 0)")
+        check_acoustic(self.channel, ids)
         nb = self.neighbours_of()
         for link in self.channel.links:
             if link.dst not in nb.get(link.src, ()):

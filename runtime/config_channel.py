@@ -1,11 +1,13 @@
 """Scenario section [channel]: what the router does to every message of a directed link
-(delay models, schedule, loss models, outages, rate), defaults then per-link overrides."""
+(delay models, schedule, loss models, outages, rate), defaults then per-link overrides;
+or ``medium = "acoustic"``: a shared acoustic medium ([channel.acoustic])."""
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from runtime.config_acoustic import AcousticCfg
 from runtime.config_base import Section
 
 
@@ -106,6 +108,14 @@ class LinkOverrideCfg(LinkImpairmentsCfg):
 
 
 class ChannelCfg(LinkImpairmentsCfg):
-    """Defaults for every directed link, then per-link overrides (asymmetric links)."""
+    """Defaults for every directed link, then per-link overrides (asymmetric links);
+    or, with ``medium = "acoustic"``, the shared acoustic medium of ``acoustic``
+    (runtime/config_acoustic.py; the per-link settings are refused then)."""
 
     links: list[LinkOverrideCfg] = []
+    medium: Literal["links", "acoustic"] = "links"
+    acoustic: AcousticCfg | None = None
+
+    def acoustic_cfg(self) -> AcousticCfg:
+        """The acoustic section (its defaults if absent)."""
+        return self.acoustic if self.acoustic is not None else AcousticCfg()

@@ -76,6 +76,7 @@ def deliver_due(flight: list, t_us: int, coordinators: dict, t: float):
 UNIT, MULTI = "unit", "multiprocess"
 FILES = {
     # pure laws, codecs, configuration, in-process intakes and short in-process runs
+    "test_acoustic_medium.py": UNIT, "test_acoustic_config.py": UNIT,
     "test_config.py": UNIT, "test_coordination.py": UNIT,
     "test_coordinator.py": UNIT, "test_determinism.py": UNIT, "test_dynamics.py": UNIT,
     "test_epsilon_tradeoff.py": UNIT, "test_estimator_table.py": UNIT,

@@ -22,11 +22,14 @@ ALLOWED: dict[str, set[str]] = {
     # the flight controller's parameter declaration: pure data (stdlib only) that the
     # scenario schema and the firmware both read
     "sil.vehicle.firmware.parameters": set(),
+    # the acoustic modems' profiles: pure data (stdlib only) that the scenario schema
+    # ([channel.acoustic]) and the acoustic medium both read
+    "comms.modem_profiles": set(),
     "autopilot.core": set(),                                  # pure laws of the paper
     "runtime": {"autopilot.core",                             # ground: schema, clocks, files
-                "sil.vehicle.firmware.parameters"},
+                "sil.vehicle.firmware.parameters", "comms.modem_profiles"},
     "sil.dynamics": {"runtime"},                              # pure vehicle model
-    "comms": {"runtime"},                                     # codecs and transports
+    "comms": {"runtime", "comms.modem_profiles"},             # codecs and transports
     "autopilot": {"autopilot.core", "comms", "runtime"},      # the autopilot node
     "sil.vehicle": {"sil.dynamics", "comms", "runtime",       # the simulated vehicle
                     "sil.vehicle.firmware.parameters"},

@@ -64,6 +64,24 @@ def test_lockstep_with_impairments_reproduces_inprocess(tmp_path, name):
     assert m["messages_submitted"] > 10
 
 
+@pytest.mark.parametrize("name", ["acoustic-tdma", "acoustic-aloha"])
+def test_lockstep_with_the_acoustic_medium_reproduces_inprocess(tmp_path, name):
+    """The acoustic medium (TDMA slots, ALOHA collisions, replaced frames, seeded frame
+    errors, ranges from the plants' truth): the same files and the same acoustic block."""
+    def run(mode):
+        out = tmp_path / mode
+        assert main(["run", str(ROOT / "configs" / "examples" / f"{name}.toml"), "--mode", mode,
+                     "--out", str(out), "--quiet", "--port-base", "auto", "--no-plots",
+                     "--duration", "60"]) == 0
+        return out
+    lock, inproc = run("lockstep"), run("inprocess")
+    for f in ("timeseries.csv", "router.jsonl", "estimates.csv"):
+        assert (lock / f).read_bytes() == (inproc / f).read_bytes(), f
+    m_lock, m_in = (json.loads((d / "metrics.json").read_text()) for d in (lock, inproc))
+    assert m_lock["acoustic"] == m_in["acoustic"]
+    assert m_lock["acoustic"]["frames_delivered"] > 0 and m_lock["messages_submitted"] > 5
+
+
 def test_distance_dependent_delay_uses_ground_truth_in_both_modes(tmp_path):
     """The plants feed their true positions to the router (never to a vehicle)."""
     scenario = tmp_path / "distance.toml"

@@ -96,6 +96,8 @@ def simulate(loaded: LoadedScenario, progress=None, recorder=None, ledger=None) 
              **vehicle_records(fcs, autopilots)}
     if status == "completed":
         extra["end"] = end.summary(dt_us, ticks - 1)
+    if hasattr(bus.channel, "acoustic_summary"):   # [channel] medium = "acoustic"
+        extra["acoustic"] = bus.channel.acoustic_summary(ticks * dt_us * 1e-6)
     return SimResult(rec, wall, ticks * dt_us * 1e-6,
                      sum(p.steps for p in plants.values()),
                      sum(p.saturated_steps for p in plants.values()),

@@ -157,6 +157,8 @@ def node_result(mode: str, ids, dt_us: int, status: str, rec, stats: dict,
     }
     if status == "completed" and end is not None:
         extra["end"] = end
+    if "acoustic" in router:   # [channel] medium = "acoustic": the medium's summary
+        extra["acoustic"] = router["acoustic"]
     if mode == "realtime" and status == "completed":
         plant_loops = [stats[f"plant-{i}"]["loop"] for i in ids]
         extra["pace"] = max(l["wall_s"] / l["sim_s"] for l in plant_loops)

@@ -1,0 +1,102 @@
+"""What the acoustic medium counts (comms/acoustic_medium.py): frames, airtime, receive
+time, energy and losses per vehicle, and the channel's utilisation.
+
+Times are integer microseconds of sim time; the summary is in seconds and joules.
+A vehicle's receive time is the measure of the union of the receptions at its modem
+of every other vehicle's frames (the modem hears the whole fleet; the topology only
+decides who keeps a message), less the time it transmits then (half duplex). Energy
+[J] = P_tx t_tx + P_rx t_rx + P_idle (t_end - t_tx - t_rx), the modem's powers [W].
+"""
+from __future__ import annotations
+
+LOSS_CAUSES = ("collided", "snr", "half_duplex", "replaced")
+
+
+def union_measure(intervals, t_end: int) -> int:
+    """Measure of the union of ``intervals`` [(begin, end)] clipped to [0, t_end]."""
+    total, reach = 0, 0
+    for begin, end in sorted(intervals):
+        begin, end = max(begin, reach, 0), min(end, t_end)
+        if end > begin:
+            total += end - begin
+            reach = end
+    return total
+
+
+def intersection(a, b) -> list[tuple[int, int]]:
+    """The overlaps of two sorted lists of disjoint intervals (two pointers)."""
+    out, i, j = [], 0, 0
+    while i < len(a) and j < len(b):
+        lo, hi = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
+        if hi > lo:
+            out.append((lo, hi))
+        if a[i][1] < b[j][1]:
+            i += 1
+        else:
+            j += 1
+    return out
+
+
+class Accounting:
+    def __init__(self, ids):
+        self.ids = tuple(ids)
+        self.tx = {i: [] for i in ids}         # (start, end) of each transmission
+        self.rx = {i: [] for i in ids}         # (begin, end) of each reception at the modem
+        self.sent = dict.fromkeys(ids, 0)
+        self.replacements = dict.fromkeys(ids, 0)
+        self.got = dict.fromkeys(ids, 0)
+        self.losses = {i: dict.fromkeys(LOSS_CAUSES, 0) for i in ids}
+
+    def transmitted(self, sender: int, start: int, end: int) -> None:
+        self.tx[sender].append((start, end))
+        self.sent[sender] += 1
+
+    def heard(self, receiver: int, begin: int, end: int) -> None:
+        self.rx[receiver].append((begin, end))
+
+    def delivered(self, receiver: int) -> None:
+        self.got[receiver] += 1
+
+    def replaced(self, sender: int) -> None:
+        self.replacements[sender] += 1
+
+    def lost(self, receiver: int, cause: str) -> None:
+        self.losses[receiver][cause] += 1
+
+    def summary(self, t_end_us: int, modem) -> dict:
+        """Totals and ``per_vehicle`` over [0, t_end_us]; losses counted per recipient."""
+        per, tx_total = {}, 0
+        span = max(t_end_us, 0)
+        for i in self.ids:
+            tx_us = union_measure(self.tx[i], span)
+            heard = [(max(b, 0), min(e, span)) for b, e in self.rx[i] if min(e, span) > max(b, 0)]
+            rx_us = union_measure(heard, span) - union_measure(
+                intersection(_merged(heard), _merged(self.tx[i])), span)
+            idle_us = max(0, span - tx_us - rx_us)
+            tx_total += tx_us
+            per[i] = {"frames_sent": self.sent[i], "frames_replaced": self.replacements[i],
+                      "frames_delivered": self.got[i], "airtime_s": tx_us * 1e-6,
+                      "receive_s": rx_us * 1e-6,
+                      "energy_j": (modem.tx_power_w * tx_us + modem.rx_power_w * rx_us
+                                   + modem.idle_power_w * idle_us) * 1e-6,
+                      "losses": dict(self.losses[i])}
+        every_tx = [iv for i in self.ids for iv in self.tx[i]]
+        losses = {c: sum(p["losses"][c] for p in per.values()) for c in LOSS_CAUSES}
+        return {"airtime_s": tx_total * 1e-6,
+                "channel_utilization": union_measure(every_tx, span) / span if span else 0.0,
+                "collisions": losses["collided"],
+                "energy_j": sum(p["energy_j"] for p in per.values()),
+                "frames_sent": sum(self.sent.values()),
+                "frames_delivered": sum(self.got.values()),
+                "frames_replaced": sum(self.replacements.values()),
+                "losses": losses, "per_vehicle": {str(i): p for i, p in per.items()}}
+
+
+def _merged(intervals) -> list[tuple[int, int]]:
+    out: list[list[int]] = []
+    for b, e in sorted(intervals):
+        if out and b <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], e)
+        else:
+            out.append([b, e])
+    return [tuple(x) for x in out]

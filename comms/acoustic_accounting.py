@@ -75,17 +75,17 @@ class Accounting:
             idle_us = max(0, span - tx_us - rx_us)
             tx_total += tx_us
             per[i] = {"frames_sent": self.sent[i], "frames_replaced": self.replacements[i],
-                      "frames_delivered": self.got[i], "airtime_s": tx_us * 1e-6,
-                      "receive_s": rx_us * 1e-6,
-                      "energy_j": (modem.tx_power_w * tx_us + modem.rx_power_w * rx_us
-                                   + modem.idle_power_w * idle_us) * 1e-6,
+                      "frames_delivered": self.got[i], "airtime_s": round(tx_us * 1e-6, 6),
+                      "receive_s": round(rx_us * 1e-6, 6),
+                      "energy_j": round((modem.tx_power_w * tx_us + modem.rx_power_w * rx_us
+                                         + modem.idle_power_w * idle_us) * 1e-6, 6),
                       "losses": dict(self.losses[i])}
         every_tx = [iv for i in self.ids for iv in self.tx[i]]
         losses = {c: sum(p["losses"][c] for p in per.values()) for c in LOSS_CAUSES}
-        return {"airtime_s": tx_total * 1e-6,
+        return {"airtime_s": round(tx_total * 1e-6, 6),
                 "channel_utilization": union_measure(every_tx, span) / span if span else 0.0,
                 "collisions": losses["collided"],
-                "energy_j": sum(p["energy_j"] for p in per.values()),
+                "energy_j": round(sum(p["energy_j"] for p in per.values()), 6),
                 "frames_sent": sum(self.sent.values()),
                 "frames_delivered": sum(self.got.values()),
                 "frames_replaced": sum(self.replacements.values()),

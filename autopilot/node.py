@@ -180,7 +180,7 @@ class AutopilotNode:
                      v_tilde, u_d, r_d, x_d, y_d, self.est[2], self.est[3],
                      self.est[4], int(self.sent_stamp_us == meas.t_us))
 
-        surge = self._surge(meas.surge_mps, u_d)
+        surge = meas.surge_mps if cfg.surge_response is None else self._surge(meas.surge_mps, u_d)
         if kf is None:
             self.est = observer_step(self.est, x, y, psi, surge, meas.yaw_rate_rps,
                                      cfg.observer, cfg.sway_model, self.dt)
@@ -201,10 +201,10 @@ class AutopilotNode:
     def _surge(self, measured: float, u_d: float) -> float:
         """The observer's surge through the water over [t_k, t_k+1] [m/s]: the measured
         one, or with a surge model its prediction under this tick's u_d (started from the
-        measured one at the first tick, after ticks not run and while not commanded)."""
+        measured one at the first tick, after ticks not run and while not commanded).
+        Called only with a surge model (cfg.surge_response); ``step`` takes the measured
+        surge itself without one."""
         resp = self.cfg.surge_response
-        if resp is None:
-            return measured
         if not (self.commanding and math.isfinite(u_d)):
             self.surge_hat = None
             return measured

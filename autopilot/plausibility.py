@@ -19,6 +19,8 @@ MAX_SPEED_MPS = 20.0        # over ground, current included
 JUMP_SLACK_M = 10.0         # sensor noise and a fix's step on top of MAX_SPEED_MPS * dt
 AHEAD_TICKS = 10            # a stamp may lead the ticks that passed by this many
 
+_isfinite, _hypot = math.isfinite, math.hypot   # module-level names on the per-tick path
+
 
 def measurement_drop_reason(m: Measurement, dt_us: int, last: Measurement | None,
                             max_tick: int) -> str | None:
@@ -30,16 +32,17 @@ def measurement_drop_reason(m: Measurement, dt_us: int, last: Measurement | None
     # told apart by ``_value_reason``.
     if not (-MAX_RANGE_M <= x <= MAX_RANGE_M and -MAX_RANGE_M <= y <= MAX_RANGE_M
             and -MAX_SURGE_MPS <= u <= MAX_SURGE_MPS
-            and -MAX_YAW_RATE_RPS <= r <= MAX_YAW_RATE_RPS and math.isfinite(psi)):
+            and -MAX_YAW_RATE_RPS <= r <= MAX_YAW_RATE_RPS and _isfinite(psi)):
         return _value_reason(x, y, psi, u, r)
     tick = t_us // dt_us
-    last_tick = -1 if last is None else last.t_us // dt_us
-    if tick <= last_tick or tick > max_tick or t_us < 0:
+    if last is None:
+        return "tick" if tick <= -1 or tick > max_tick or t_us < 0 else None
+    last_t_us, last_x, last_y = last[0], last[1], last[2]
+    if tick <= last_t_us // dt_us or tick > max_tick or t_us < 0:
         return "tick"
-    if last is not None:
-        dt_s = (t_us - last.t_us) * 1e-6
-        if math.hypot(x - last.x_m, y - last.y_m) > JUMP_SLACK_M + MAX_SPEED_MPS * dt_s:
-            return "jump"
+    dt_s = (t_us - last_t_us) * 1e-6
+    if _hypot(x - last_x, y - last_y) > JUMP_SLACK_M + MAX_SPEED_MPS * dt_s:
+        return "jump"
     return None
 
 

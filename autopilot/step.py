@@ -67,10 +67,11 @@ class AutopilotStep:
     def take(self, k: int, samples) -> Measurement | None:
         """In-process: measurement k from the vehicle's ``samples`` of tick k (forged ones
         first), each through ``offer``; None if none passed."""
-        if len(samples) == 1:   # the common case, without a dict
-            m = samples[0]
-            if m.t_us // self.dt_us == k and m != self.last:
-                why = measurement_drop_reason(m, self.dt_us, self.last, self.max_tick())
+        if len(samples) == 1:   # the common case, without a dict (nor max_tick's call)
+            m, last, dt_us = samples[0], self.last, self.dt_us
+            if m.t_us // dt_us == k and m != last:
+                max_tick = (-1 if last is None else last.t_us // dt_us) + 1 + AHEAD_TICKS
+                why = measurement_drop_reason(m, dt_us, last, max_tick)
                 if why is None:
                     return m
                 self.measurement_drops[why] = self.measurement_drops.get(why, 0) + 1

@@ -18,6 +18,7 @@ import math
 from runtime.vehicle import VehicleParams
 
 State = tuple[float, float, float, float, float, float]
+_cos, _sin = math.cos, math.sin   # module-level names on the per-step path
 
 
 def derivatives(state: State, tau: tuple[float, float], current: tuple[float, float],
@@ -32,19 +33,30 @@ def derivatives(state: State, tau: tuple[float, float], current: tuple[float, fl
     """
     _, _, psi, u_r, v_r, r = state
     tau_u, tau_r = tau
-    c, s = math.cos(psi), math.sin(psi)
-    p = params
-    m_u, m_v, m_r = p.m_u, p.m_v, p.m_r
-    d_u = p.d_u0 - p.X_uu * abs(u_r)   # d_u0 = -X_u, and so on: the same floats
-    d_v = p.d_v0 - p.Y_vv * abs(v_r)
-    d_r = p.d_r0 - p.N_rr * abs(r)
+    return _rates(psi, u_r, v_r, r, tau_u, tau_r, current[0], current[1], _constants(params))
+
+
+def _constants(p: VehicleParams) -> tuple[float, ...]:
+    """What eqs. (2a-c) read of the model, in ``_rates``' order."""
+    return p.m_u, p.m_v, p.m_r, p.m_uv, p.d_u0, p.d_v0, p.d_r0, p.X_uu, p.Y_vv, p.N_rr
+
+
+def _rates(psi: float, u_r: float, v_r: float, r: float, tau_u: float, tau_r: float,
+           c_x: float, c_y: float, k: tuple[float, ...]) -> State:
+    """``derivatives`` on plain floats (no position: nothing in eqs. (1)-(2) reads it)
+    and the model's ``_constants`` ``k``, as RK4's stages call it."""
+    m_u, m_v, m_r, m_uv, d_u0, d_v0, d_r0, X_uu, Y_vv, N_rr = k
+    c, s = _cos(psi), _sin(psi)
+    d_u = d_u0 - X_uu * abs(u_r)   # d_u0 = -X_u, and so on: the same floats
+    d_v = d_v0 - Y_vv * abs(v_r)
+    d_r = d_r0 - N_rr * abs(r)
     return (
-        u_r * c - v_r * s + current[0],
-        u_r * s + v_r * c + current[1],
+        u_r * c - v_r * s + c_x,
+        u_r * s + v_r * c + c_y,
         r,
         (tau_u + m_v * v_r * r - d_u * u_r) / m_u,
         (-m_u * u_r * r - d_v * v_r) / m_v,
-        (tau_r + p.m_uv * u_r * v_r - d_r * r) / m_r,
+        (tau_r + m_uv * u_r * v_r - d_r * r) / m_r,
     )
 
 
@@ -57,14 +69,17 @@ def rk4_step(state: State, tau: tuple[float, float], current: tuple[float, float
     x, y, psi, u, v, r = state
     h = 0.5 * dt
     # The derivatives do not depend on the position (a uniform current): the stages
-    # carry x, y unchanged instead of forming x + h a1, ... that nothing reads.
-    a1, b1, c1, d1, e1, f1 = derivatives(state, tau, current, params)
-    a2, b2, c2, d2, e2, f2 = derivatives(
-        (x, y, psi + h * c1, u + h * d1, v + h * e1, r + h * f1), tau, current, params)
-    a3, b3, c3, d3, e3, f3 = derivatives(
-        (x, y, psi + h * c2, u + h * d2, v + h * e2, r + h * f2), tau, current, params)
-    a4, b4, c4, d4, e4, f4 = derivatives(
-        (x, y, psi + dt * c3, u + dt * d3, v + dt * e3, r + dt * f3), tau, current, params)
+    # pass only psi, u, v, r (``_rates``), not the x + h a1, ... that nothing reads.
+    tu, tr = tau
+    cx, cy = current
+    p = _constants(params)
+    a1, b1, c1, d1, e1, f1 = _rates(psi, u, v, r, tu, tr, cx, cy, p)
+    a2, b2, c2, d2, e2, f2 = _rates(psi + h * c1, u + h * d1, v + h * e1, r + h * f1,
+                                    tu, tr, cx, cy, p)
+    a3, b3, c3, d3, e3, f3 = _rates(psi + h * c2, u + h * d2, v + h * e2, r + h * f2,
+                                    tu, tr, cx, cy, p)
+    a4, b4, c4, d4, e4, f4 = _rates(psi + dt * c3, u + dt * d3, v + dt * e3, r + dt * f3,
+                                    tu, tr, cx, cy, p)
     w = dt / 6.0
     return (x + w * (a1 + 2.0 * a2 + 2.0 * a3 + a4), y + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
             psi + w * (c1 + 2.0 * c2 + 2.0 * c3 + c4), u + w * (d1 + 2.0 * d2 + 2.0 * d3 + d4),

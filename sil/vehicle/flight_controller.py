@@ -123,10 +123,8 @@ class FlightController:
         [m/s] (used only where HOLD holds position)."""
         if not self.holds_position:
             return self.state.references(*self.setpoint)
-        if sample is not None:
-            t_us, x, y, psi, u, r = sample
-            self.estimate = navigate(self.estimate, t_us, x, y, psi, u, r, v_hat,
-                                     self.hold_gains.current_tau_s)
+        if sample is not None:   # (t_us, x, y, psi, u, r)
+            self.estimate = navigate(self.estimate, *sample, v_hat, self.hold_gains.current_tau_s)
         est = self.estimate
         if not self.state.holding or est is None:   # no estimate yet: stop in the water
             self.hold_point = None

@@ -59,6 +59,7 @@ rate: no sway sensor). Never the truth, never the current: the current is estima
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 # the vehicle types whose stock firmware holds position in the hold mode: ArduSub's
@@ -97,6 +98,12 @@ class Estimate(NamedTuple):
     far_since_us: int = -1   # first of the samples now beyond E_MAX_M (-1: none)
 
 
+# navigate's per-sample path: module-level names, and the estimate built as its tuple
+# (the same fields; NamedTuple's own constructor costs a Python-level call more)
+_isfinite, _hypot, _cos, _sin = math.isfinite, math.hypot, math.cos, math.sin
+_estimate = partial(tuple.__new__, Estimate)
+
+
 def _clip_norm(x: float, y: float, limit: float) -> tuple[float, float]:
     n = math.hypot(x, y)
     return (x, y) if n <= limit else (x * limit / n, y * limit / n)
@@ -115,28 +122,29 @@ def navigate(est: Estimate | None, t_us: int, x: float, y: float, psi: float, u:
     # fails every comparison, an infinity its bound), so only psi needs isfinite
     if not (-POS_MAX_M <= x <= POS_MAX_M and -POS_MAX_M <= y <= POS_MAX_M
             and -U_MAX_MPS <= u <= U_MAX_MPS and -U_MAX_MPS <= v_hat <= U_MAX_MPS
-            and -R_MAX_RPS <= r <= R_MAX_RPS and math.isfinite(psi)):
+            and -R_MAX_RPS <= r <= R_MAX_RPS and _isfinite(psi)):
         return est
     if est is None:
-        return Estimate(t_us, x, y, 0.0, 0.0, psi)
+        return _estimate((t_us, x, y, 0.0, 0.0, psi, -1))
     t0_us, px, py, cx, cy, _, far0_us = est   # p_hat, c_hat
-    dt = min(max(t_us - t0_us, 0), _DT_MAX_US) * 1e-6
+    step_us = t_us - t0_us                    # clamped to [0, DT_MAX_S]
+    dt = (0 if step_us < 0 else (_DT_MAX_US if step_us > _DT_MAX_US else step_us)) * 1e-6
     ex, ey = x - px, y - py
     far_since = -1
-    if math.hypot(ex, ey) > E_MAX_M:
+    if _hypot(ex, ey) > E_MAX_M:
         far_since = far0_us if far0_us >= 0 else t_us
         if t_us - far_since >= _REACQUIRE_US:
-            return Estimate(t_us, x, y, cx, cy, psi)
+            return _estimate((t_us, x, y, cx, cy, psi, -1))
         ex, ey = _clip_norm(ex, ey, E_MAX_M)
     w = 1.0 / current_tau_s
-    c, s = math.cos(psi), math.sin(psi)
+    c, s = _cos(psi), _sin(psi)
     vx = u * c - v_hat * s + cx + 2.0 * w * ex
     vy = u * s + v_hat * c + cy + 2.0 * w * ey
     cx, cy = cx + dt * w * w * ex, cy + dt * w * w * ey
-    n = math.hypot(cx, cy)   # |c_hat| clipped to C_MAX_MPS, as _clip_norm does
+    n = _hypot(cx, cy)   # |c_hat| clipped to C_MAX_MPS, as _clip_norm does
     if n > C_MAX_MPS:
         cx, cy = cx * C_MAX_MPS / n, cy * C_MAX_MPS / n
-    return Estimate(t_us, px + dt * vx, py + dt * vy, cx, cy, psi, far_since)
+    return _estimate((t_us, px + dt * vx, py + dt * vy, cx, cy, psi, far_since))
 
 
 def hold_references(est: Estimate, hold_x_m: float, hold_y_m: float, gains: HoldGains,

@@ -53,6 +53,9 @@ class VehicleParams:
     d_u0: float = field(init=False, repr=False)   # -X_u: d_u(0), the linear damping
     d_v0: float = field(init=False, repr=False)   # -Y_v: d_v(0)
     d_r0: float = field(init=False, repr=False)   # -N_r: d_r(0)
+    # the terms eqs. (2a-c) read, in one tuple (unpacked once per call on the hot path):
+    # (m_u, m_v, m_r, m_uv, d_u0, d_v0, d_r0, X_uu, Y_vv, N_rr)
+    rates_terms: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         derive = object.__setattr__   # frozen: each set once, here
@@ -63,6 +66,8 @@ class VehicleParams:
         derive(self, "d_u0", -self.X_u)
         derive(self, "d_v0", -self.Y_v)
         derive(self, "d_r0", -self.N_r)
+        derive(self, "rates_terms", (self.m_u, self.m_v, self.m_r, self.m_uv, self.d_u0,
+                                     self.d_v0, self.d_r0, self.X_uu, self.Y_vv, self.N_rr))
 
     def d_u(self, u_r: float) -> float:
         """Surge damping d_ur(u_r) = -X_u - X_|u|u |u_r| [kg/s]."""

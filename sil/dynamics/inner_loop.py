@@ -76,16 +76,17 @@ def inner_loop_step(params: VehicleParams, gains: InnerLoopGains, u_m: float, r_
     Returns (tau_u [N], tau_r [N m], saturated, u_filt, r_filt, v_hat) after dt.
     """
     p, g = params, gains
-    m_u, m_v = p.m_u, p.m_v
-    u_d_dot = (u_d - u_filt) / g.tau_filter_s
-    r_d_dot = (r_d - r_filt) / g.tau_filter_s
-    tau_u = (-g.k_u * (u_m - u_d) + (p.d_u0 - p.X_uu * abs(u_d)) * u_d - m_v * v_hat * r_m
+    m_u, m_v, m_r, m_uv, d_u0, d_v0, d_r0, X_uu, Y_vv, N_rr = p.rates_terms
+    tau_filter_s = g.tau_filter_s
+    u_d_dot = (u_d - u_filt) / tau_filter_s
+    r_d_dot = (r_d - r_filt) / tau_filter_s
+    tau_u = (-g.k_u * (u_m - u_d) + (d_u0 - X_uu * abs(u_d)) * u_d - m_v * v_hat * r_m
              + m_u * u_d_dot)
-    tau_r = (-g.k_r * (r_m - r_d) + (p.d_r0 - p.N_rr * abs(r_d)) * r_d
-             - p.m_uv * u_m * v_hat + p.m_r * r_d_dot)
+    tau_r = (-g.k_r * (r_m - r_d) + (d_r0 - N_rr * abs(r_d)) * r_d
+             - m_uv * u_m * v_hat + m_r * r_d_dot)
     lu, lr = p.tau_u_max, p.tau_r_max
     cu = lu if tau_u > lu else (-lu if tau_u < -lu else tau_u)
     cr = lr if tau_r > lr else (-lr if tau_r < -lr else tau_r)
-    v_rate = (-m_u * u_m * r_m - (p.d_v0 - p.Y_vv * abs(v_hat)) * v_hat) / m_v
+    v_rate = (-m_u * u_m * r_m - (d_v0 - Y_vv * abs(v_hat)) * v_hat) / m_v
     return (cu, cr, cu != tau_u or cr != tau_r, u_filt + dt * u_d_dot, r_filt + dt * r_d_dot,
             v_hat + dt * v_rate)

@@ -33,18 +33,13 @@ def derivatives(state: State, tau: tuple[float, float], current: tuple[float, fl
     """
     _, _, psi, u_r, v_r, r = state
     tau_u, tau_r = tau
-    return _rates(psi, u_r, v_r, r, tau_u, tau_r, current[0], current[1], _constants(params))
-
-
-def _constants(p: VehicleParams) -> tuple[float, ...]:
-    """What eqs. (2a-c) read of the model, in ``_rates``' order."""
-    return p.m_u, p.m_v, p.m_r, p.m_uv, p.d_u0, p.d_v0, p.d_r0, p.X_uu, p.Y_vv, p.N_rr
+    return _rates(psi, u_r, v_r, r, tau_u, tau_r, current[0], current[1], params.rates_terms)
 
 
 def _rates(psi: float, u_r: float, v_r: float, r: float, tau_u: float, tau_r: float,
            c_x: float, c_y: float, k: tuple[float, ...]) -> State:
     """``derivatives`` on plain floats (no position: nothing in eqs. (1)-(2) reads it)
-    and the model's ``_constants`` ``k``, as RK4's stages call it."""
+    and the model's terms ``k`` (``VehicleParams.rates_terms``), as RK4's stages call it."""
     m_u, m_v, m_r, m_uv, d_u0, d_v0, d_r0, X_uu, Y_vv, N_rr = k
     c, s = _cos(psi), _sin(psi)
     d_u = d_u0 - X_uu * abs(u_r)   # d_u0 = -X_u, and so on: the same floats
@@ -72,7 +67,7 @@ def rk4_step(state: State, tau: tuple[float, float], current: tuple[float, float
     # pass only psi, u, v, r (``_rates``), not the x + h a1, ... that nothing reads.
     tu, tr = tau
     cx, cy = current
-    p = _constants(params)
+    p = params.rates_terms
     a1, b1, c1, d1, e1, f1 = _rates(psi, u, v, r, tu, tr, cx, cy, p)
     a2, b2, c2, d2, e2, f2 = _rates(psi + h * c1, u + h * d1, v + h * e1, r + h * f1,
                                     tu, tr, cx, cy, p)

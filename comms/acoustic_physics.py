@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 import numbers
 
+from comms.modem_profiles import MODULATIONS   # the names of the modulations (pure data)
+
 __all__ = [
     "thorp_absorption_db_per_km", "francois_garrison_absorption_db_per_km",
     "francois_garrison_terms_db_per_km", "transmission_loss_db", "noise_psd_db",
@@ -26,7 +28,6 @@ __all__ = [
     "frame_error_probability", "received_level_db", "MODULATIONS",
 ]
 
-MODULATIONS = ("fsk", "psk")
 BAND_NOISE_INTERVALS = 256      # composite Simpson intervals across a band (even)
 
 

@@ -11,7 +11,9 @@ import math
 import numbers
 from dataclasses import dataclass
 
-from comms.acoustic_physics import MODULATIONS
+# the modulations comms/acoustic_physics.py bit_error_rate knows: non-coherent binary FSK,
+# coherent BPSK
+MODULATIONS = ("fsk", "psk")
 
 __all__ = ["ModemProfile", "MODEMS", "modem"]
 

@@ -133,6 +133,8 @@ class RouterCore:
             elif msg.seq < last - SEQ_REGRESS:   # numbers gone back: two senders, one identity?
                 self.rejected["seq_regress"] += 1   # (counted; the channel still carries it)
             args = (msg.sender, msg.seq, msg.kind, round(msg.t_send * 1e6), payload, now_us, msg.dst)
+            if now_us is None and not self._stamp_in_window(vehicle_id, args[3]):
+                return self._unhold(vehicle_id)
             if self.positions_needed and now_us is None:
                 self.deferred.append(args)
             else:
@@ -140,6 +142,21 @@ class RouterCore:
         else:
             self.rejected["unexpected_kind"] += 1
         return self._unhold(vehicle_id)
+
+    def _stamp_in_window(self, vehicle_id: int, t_send_us: int) -> bool:
+        """Lockstep: a vehicle's message of tick k is stamped t_(k+1), and the router has had
+        its READY(k - lookahead) at least and READY(k) at most (k >= 0), so an honest stamp
+        lies in [t_(max(ready, 0) + 1), t_(ready + 1 + lookahead)]. One outside (a forgery or a bug) is refused and
+        counted: an older one would ask for true positions long gone, a newer one would wait
+        here for ever."""
+        ready = self.ready.get(vehicle_id, -1)
+        if t_send_us < (max(ready, 0) + 1) * self.dt_us:
+            self.rejected["stale_stamp"] += 1
+            return False
+        if t_send_us > (ready + 2 + self.lookahead) * self.dt_us:
+            self.rejected["future_stamp"] += 1
+            return False
+        return True
 
     def on_ready(self, vehicle_id: int, tick: int, count: int, arrived: int = 0) -> Release:
         """Lockstep READY(tick, count) from ``vehicle_id``'s clock socket.

@@ -16,7 +16,7 @@ from comms.build import channel_from_scenario
 from comms.mavlink_receiver import MavlinkReceiver
 from comms.mavlink_vehicle import VEHICLE_REQUESTS, VehicleCodec, parse_request, request_target
 from comms.messages import (READY, STATE, DecodeError, GammaMessage, InboxFilter, decode,
-                            decode_truth, encode)
+                            decode_truth, encode, encode_truth)
 from comms.router import RouterCore
 from runtime.config import load_scenario
 from sil.vehicle.build import flight_controller
@@ -150,3 +150,39 @@ def test_clock_marks_decode_or_say_why(datagram):
         lockstep_clock.decode_mark(datagram)
     except DecodeError as exc:
         assert exc.reason
+
+
+ACOUSTIC = load_scenario(PAPER / "strategy2-event.toml", ["channel.medium=acoustic"])
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(1, 3), st.integers(-5, 40), st.floats(-1e3, 1e3),
+                          st.booleans()), min_size=1, max_size=30))
+def test_router_with_true_positions_refuses_stamps_outside_the_lockstep_window(items):
+    """The acoustic medium (and distance delays) ask for the plants' true positions at a
+    message's stamp: a stamp long past or far ahead is refused and counted, never a
+    KeyError in the router, and every message is counted once."""
+    router = RouterCore(channel_from_scenario(ACOUSTIC.scenario), (1, 2, 3), 100_000,
+                        positions_needed=True)
+    seqs = {1: 0, 2: 0, 3: 0}
+    for i in (1, 2, 3):
+        router.on_payload(i, encode(GammaMessage(i, 0, 0.0, 0.0, READY)))   # the fences
+    tick, sent = 0, 0
+    for vehicle, stamp_tick, gamma, advance in items:
+        seqs[vehicle] += 1
+        router.on_payload(vehicle, encode(GammaMessage(vehicle, seqs[vehicle],
+                                                       stamp_tick * 0.1, gamma, STATE)))
+        sent += 1
+        if advance:   # every plant's truth of this tick, then every vehicle READY(tick + 1)
+            for i in (1, 2, 3):
+                router.on_truth(i, encode_truth(tick, 10.0 * i, 0.0))
+            tick += 1
+            for i in (1, 2, 3):
+                router.on_ready(i, tick, router.received[i])
+    assert sum(router.received.values()) == sent
+    assert sum(router.rejected.values()) + len(router.deferred) + _submitted_messages(router) == sent
+
+
+def _submitted_messages(router) -> int:
+    """Messages (not copies) the channel has taken: one ledger record per recipient."""
+    return len({(r.src, r.seq) for r in router.channel.ledger})

@@ -127,6 +127,7 @@ FILES = {
     "test_rejoin.py": MULTI,              # a realtime fleet of standalone nodes, one restarted
     "test_mavproxy_bridge.py": MULTI,     # MAVProxy bridging a stock face, realtime
     "test_netns_fleet.py": MULTI,         # a fleet across network namespaces, real time
+    "test_under_load.py": MULTI,          # tools/under_load.py: busy processes, a command
 }
 TESTS = {
     ("test_cli.py", "test_help_explains"): MULTI,                       # python -m cpf.cli
@@ -178,7 +179,7 @@ NOT_UNIT_FIXTURES = {
     "bound_star",       # test_identity.py: the same, every client bound to its Zenoh id
 }
 # On the wall clock: whole files, and tests of files otherwise not.
-REALTIME_FILES = {"test_ardupilot_profile.py", "test_mavproxy.py", "test_mavsdk.py",
+REALTIME_FILES = {"test_under_load.py", "test_ardupilot_profile.py", "test_mavproxy.py", "test_mavsdk.py",
                   "test_vehicle_gcs.py", "test_rejoin.py", "test_mavproxy_bridge.py",
                   "test_netns_fleet.py"}
 REALTIME_TESTS = {
@@ -201,6 +202,23 @@ REALTIME_TESTS = {
     ("test_zenoh_bus.py", "test_client_whose_router_never_comes_up_fails_in_bounded_time"),
     ("test_zenoh_bus.py", "test_close_is_idempotent_and_link_unusable_after"),
     ("test_zenoh_bus.py", "test_close_wakes_a_blocked_receive"),
+}
+
+# Start-up and stop races (``startup``, on top of the kind): CI runs them a second time
+# beside a busy process on every core (tools/under_load.py, .ci/run), where they show.
+STARTUP_FILES = {"test_stop_any_instant.py", "test_spawn.py"}
+STARTUP_TESTS = {
+    ("test_multiprocess.py", "test_lockstep_reproduces_inprocess_exactly"),   # bring-up, fences
+    ("test_multiprocess.py", "test_killing_a_child_stops_the_rest_and_names_it"),
+    ("test_multiprocess.py", "test_ctrl_c_stops_every_process"),
+    ("test_multiprocess.py", "test_harness_death_takes_children_with_it"),
+    ("test_multiprocess.py", "test_standalone_processes_find_each_other_from_the_config"),
+    ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),
+    ("test_multiprocess.py", "test_a_taken_port_is_reported_not_stolen"),
+    ("test_multiprocess.py", "test_sigterm_and_harness_death_under_cpu_load_leave_no_process"),
+    ("test_multiprocess.py", "test_two_lockstep_runs_started_at_once_without_port_options_both_succeed"),
+    ("test_zenoh_bus.py", "test_client_started_before_router_connects_when_it_comes_up"),
+    ("test_run_recording.py", "test_killed_cpf_run_leaves_rows_and_says_it_was_running"),
 }
 
 
@@ -231,6 +249,8 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(kind)
         if file in REALTIME_FILES or (file, name) in REALTIME_TESTS:
             item.add_marker("realtime")
+        if file in STARTUP_FILES or (file, name) in STARTUP_TESTS:
+            item.add_marker("startup")
 
 
 _LIBRARY_HELPERS = {"fc-list", "fc-match"}     # matplotlib's font probing, not the test's

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 import conftest
-from conftest import FILES, NOT_UNIT_FIXTURES, REALTIME_FILES, REALTIME_TESTS, TESTS
+from conftest import (FILES, NOT_UNIT_FIXTURES, REALTIME_FILES, REALTIME_TESTS, STARTUP_FILES,
+                      STARTUP_TESTS, TESTS)
 
 TESTS_DIR = Path(__file__).resolve().parent
 KINDS = ("unit", "multiprocess")
@@ -32,8 +33,8 @@ def test_every_test_file_has_a_kind():
 
 
 def test_the_tables_name_tests_that_exist():
-    assert REALTIME_FILES <= set(FILES)
-    for file, name in set(TESTS) | REALTIME_TESTS:
+    assert REALTIME_FILES <= set(FILES) and STARTUP_FILES <= set(FILES)
+    for file, name in set(TESTS) | REALTIME_TESTS | STARTUP_TESTS:
         assert file in FILES and name in _defined(file), (file, name)
     fixtures = set().union(*(_defined(f) for f in [*FILES, "conftest.py"]))
     assert NOT_UNIT_FIXTURES <= fixtures

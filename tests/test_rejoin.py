@@ -227,7 +227,9 @@ def test_the_restarted_vehicle_is_continuous_in_the_collected_run(rejoin_run, tm
     t = np.array([float(r["t_s"]) for r in rows])
     assert t[0] < 1.0 and t[-1] > DURATION_S - 0.5      # from the start to the end
     gaps = np.diff(t)
-    assert 3.0 < gaps.max() < 8.0                        # the restart's gap, once
+    # the restart's gap, once: the 4 s the test waits, and the new process's start-up
+    # (imports, its session, the mission time; up to about 8 s on a loaded machine)
+    assert 3.0 < gaps.max() < 12.0
     assert (gaps[gaps < 3.0] < 0.25).all()
 
 

@@ -49,8 +49,21 @@ def test_a_stop_at_any_instant_of_the_start_up_ends_quietly(tmp_path, role, sign
                 proc.kill()
         took = time.monotonic() - t0
         text = err.decode(errors="replace")
+        if signum == signal.SIGINT and _in_interpreter_start_up(text):
+            # on a loaded machine the interpreter's own start-up (site, before any line of
+            # the project can run) may outlast the delay: CPython's own report, nothing run
+            assert not (tmp_path / f"r{n}").exists(), text
+            continue
         assert "Traceback" not in text, f"{role} stopped {delay} s in:\n{text}"
         # killed by the signal itself before Python ran our code: what a shell reports as
         # 128 + signum, with nothing printed
         assert proc.returncode in (expected, -signum), (delay, proc.returncode, text)
         assert took < GRACE_S, f"{role} took {took:.1f} s to stop ({delay} s in)"
+
+
+def _in_interpreter_start_up(text: str) -> bool:
+    """CPython's report of a KeyboardInterrupt while it imported ``site`` (its start-up,
+    before ``-m cpf.cli`` runs): the traceback holds no module of the project."""
+    project = ("/cpf/", "/runtime/", "/sil/", "/comms/", "/autopilot/")
+    return "Fatal Python error: init_import_site" in text and \
+        not any(p in text for p in project)

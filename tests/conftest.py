@@ -102,6 +102,7 @@ FILES = {
     "test_keys.py": UNIT,                 # cpf keys in process; its router test is listed in TESTS
     "test_collect_inputs.py": UNIT,       # cpf collect of node directories made in process
     "test_acoustic_physics.py": UNIT,     # acoustic link physics and modem profiles: pure
+    "test_acoustic_study.py": UNIT,       # tools/acoustic_study.py; its --quick grid in TESTS
     # mostly in process; the tests below that start a process are listed in TESTS
     "test_cli.py": UNIT, "test_mavlink_link.py": UNIT, "test_overlay.py": UNIT,
     "test_plots.py": UNIT, "test_run_recording.py": UNIT, "test_sweep.py": UNIT,
@@ -109,6 +110,7 @@ FILES = {
     "test_fuzz_intake.py": MULTI,         # Hypothesis, 300 examples per intake, ~5 s
     "test_comms_claims.py": MULTI,        # five 520 s runs, ~5 s
     "test_paper_claims.py": MULTI,        # paper_runs: twelve 520 s runs, ~12 s
+    "test_acoustic_claims.py": MULTI,     # six 520 s runs over acoustic TDMA, ~10 s
     # processes and sessions; the few that open none are listed in TESTS
     "test_ardupilot_profile.py": MULTI,   # realtime runs of stock-boat faces, a GCS
     "test_mavproxy.py": MULTI,            # MAVProxy against a realtime run
@@ -149,6 +151,11 @@ TESTS = {
     ("test_path_config.py", "test_example_runs_follow_their_paths"): MULTI,   # full-length runs
     ("test_epsilon_tradeoff.py", "test_tiny_grid_trades_messages_for_coordination_and_matches_budgets"): MULTI,
     ("test_fleet_tool.py", "test_a_fleet_of_254_vehicles_runs_and_255_is_refused"): MULTI,
+    # the module's --quick grid (17 runs of 60 s and the figure, ~8 s) behind each of these
+    ("test_acoustic_study.py", "test_quick_grid_has_every_point_and_a_figure"): MULTI,
+    ("test_acoustic_study.py", "test_periodic_at_the_budget_sends_the_event_triggered_frames"): MULTI,
+    ("test_acoustic_study.py", "test_every_slot_fills_every_tdma_slot_and_outspends_event_triggering"): MULTI,
+    ("test_acoustic_study.py", "test_frame_error_grows_with_range_and_fails_past_the_one_percent_range"): MULTI,
     ("test_kalman_observer.py", "test_inprocess_paper_run_with_kalman"): MULTI,   # 520 s runs
     ("test_plots.py", "test_plot_run_writes_exactly_three"): MULTI,    # three PNGs, ~1.3 s
     ("test_run_recording.py", "test_ledger_streamed_in_batches_equals_the_sorted_whole"): MULTI,

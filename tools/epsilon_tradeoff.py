@@ -96,10 +96,10 @@ def mean_rows(runs, budgets: dict, rates: dict) -> list[dict]:
     return rows
 
 
-def write_csv(rows, path: Path) -> None:
+def write_csv(rows, path: Path, fields=FIELDS) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, FIELDS)
+        w = csv.DictWriter(f, fields)
         w.writeheader()
         w.writerows(rows)
 

@@ -45,9 +45,9 @@ GENTLE = ((5, "chain"), (8, "ring"))
 SECTIONS = ("paper", "delay", "fleets", "gentle")
 
 
-def run_one(spec: tuple) -> dict:
-    """(key, scenario path, seed, overrides) -> the metrics of that in-process run."""
-    key, path, seed, overrides = spec
+def simulate_metrics(path: Path, seed: int, overrides) -> dict:
+    """The numbers of metrics.json of one in-process run, as ``cpf run --mode inprocess``
+    writes them (sil.results.outputs.analyse plus the runner's extra, e.g. ``acoustic``)."""
     from runtime.config import load_scenario
     from sil.runner.inprocess import simulate
     from sil.results.outputs import analyse
@@ -57,17 +57,25 @@ def run_one(spec: tuple) -> dict:
     _, m = analyse(loaded, result.recorder, mode="inprocess",
                    wall_time_s=result.wall_time_s, sim_time_s=result.sim_time_s,
                    saturated_steps=result.saturated_steps, plant_steps=result.plant_steps)
+    return {**m, **result.extra}
+
+
+def run_one(spec: tuple) -> dict:
+    """(key, scenario path, seed, overrides) -> the metrics of that in-process run."""
+    key, path, seed, overrides = spec
+    m = simulate_metrics(path, seed, overrides)
     keep = ("broadcasts_total", "coordination_error_final", "formation_error_final_m",
             "estimator_desync_max", "wall_time_s")
     return {"key": list(key), "seed": seed, **{k: m[k] for k in keep}}
 
 
-def run_all(todo: list[tuple], jobs: int) -> list[dict]:
-    """run_one over ``todo`` in ``jobs`` processes (in order; one job: in this process)."""
+def run_all(todo: list[tuple], jobs: int, fn=run_one) -> list[dict]:
+    """``fn`` (default run_one) over ``todo`` in ``jobs`` processes (in order; one job: in
+    this process)."""
     if jobs == 1:
-        return [run_one(s) for s in todo]
+        return [fn(s) for s in todo]
     with ProcessPoolExecutor(jobs) as pool:
-        return list(pool.map(run_one, todo))
+        return list(pool.map(fn, todo))
 
 
 def specs(sections, estimators, seeds, fleet_seeds, tmp: Path) -> list[tuple]:

@@ -42,14 +42,12 @@ class Accounting:
         self.ids = tuple(ids)
         self.tx = {i: [] for i in ids}         # (start, end) of each transmission
         self.rx = {i: [] for i in ids}         # (begin, end) of each reception at the modem
-        self.sent = dict.fromkeys(ids, 0)
         self.replacements = dict.fromkeys(ids, 0)
         self.got = dict.fromkeys(ids, 0)
         self.losses = {i: dict.fromkeys(LOSS_CAUSES, 0) for i in ids}
 
     def transmitted(self, sender: int, start: int, end: int) -> None:
         self.tx[sender].append((start, end))
-        self.sent[sender] += 1
 
     def heard(self, receiver: int, begin: int, end: int) -> None:
         self.rx[receiver].append((begin, end))
@@ -67,6 +65,9 @@ class Accounting:
         """Totals and ``per_vehicle`` over [0, t_end_us]; losses counted per recipient."""
         per, tx_total = {}, 0
         span = max(t_end_us, 0)
+        # frames that started within the run (the run's last step, at t_end itself, may
+        # launch one: it is on the air after the run, like its airtime)
+        sent = {i: sum(start < span for start, _ in self.tx[i]) for i in self.ids}
         for i in self.ids:
             tx_us = union_measure(self.tx[i], span)
             heard = [(max(b, 0), min(e, span)) for b, e in self.rx[i] if min(e, span) > max(b, 0)]
@@ -74,7 +75,7 @@ class Accounting:
                 intersection(_merged(heard), _merged(self.tx[i])), span)
             idle_us = max(0, span - tx_us - rx_us)
             tx_total += tx_us
-            per[i] = {"frames_sent": self.sent[i], "frames_replaced": self.replacements[i],
+            per[i] = {"frames_sent": sent[i], "frames_replaced": self.replacements[i],
                       "frames_delivered": self.got[i], "airtime_s": round(tx_us * 1e-6, 6),
                       "receive_s": round(rx_us * 1e-6, 6),
                       "energy_j": round((modem.tx_power_w * tx_us + modem.rx_power_w * rx_us
@@ -86,7 +87,7 @@ class Accounting:
                 "channel_utilization": union_measure(every_tx, span) / span if span else 0.0,
                 "collisions": losses["collided"],
                 "energy_j": round(sum(p["energy_j"] for p in per.values()), 6),
-                "frames_sent": sum(self.sent.values()),
+                "frames_sent": sum(sent.values()),
                 "frames_delivered": sum(self.got.values()),
                 "frames_replaced": sum(self.replacements.values()),
                 "losses": losses, "per_vehicle": {str(i): p for i, p in per.items()}}

@@ -26,9 +26,10 @@ delivered at the end. Its fate at a recipient is decided in ``release`` once tha
 reception has ended (with lookahead 0 every message stamped <= t_now has been
 submitted then, so everything that can overlap it is known): ``dropped:half_duplex``
 if r transmits during any of it; else the interference is every frame from a vehicle
-other than r and s whose reception at r overlaps; ``capture = "sinr"``: success with
-probability 1 - FER(SINR), a failure is ``dropped:collided`` with interference,
-``dropped:snr`` without; ``capture = "none"``: any overlap is ``dropped:collided``,
+other than r and s whose reception at r overlaps; ``capture = "sinr"``: an overlapped
+frame whose in-band SINR is below ``capture_threshold_db`` (8 dB, ns-3 UAN's default
+PER model) is ``dropped:collided``; otherwise success with probability 1 - FER(SINR), a
+failure is ``dropped:collided`` with interference, ``dropped:snr`` without; ``capture = "none"``: any overlap is ``dropped:collided``,
 else the SNR draw. One uniform draw per reception record, whatever its fate, from the
 (src, dst) link's generator in reception order, so a link's stream depends only on
 how many frames it has carried.
@@ -63,6 +64,7 @@ class AcousticSettings:
     shipping: float = 0.5
     wind_mps: float = 0.0
     sound_speed_mps: float = 1500.0
+    capture_threshold_db: float = 8.0   # capture "sinr": an overlapped frame needs this SINR
 
 
 @dataclass(slots=True, eq=False)
@@ -269,7 +271,13 @@ class AcousticMedium(Channel):
         signal = self._level_db(frame, receiver)
         noise = phys.db_to_power(self.noise_db) + sum(
             phys.db_to_power(self._level_db(f, receiver)) for f in interferers)
-        if draw < 1.0 - self.frame_error(signal - phys.power_to_db(noise)):
+        sinr_db = signal - phys.power_to_db(noise)
+        # an interferer of the same modem shares the band, the symbols and (FH-FSK) the
+        # hopping pattern: the band's processing gain does not reject it as it does noise,
+        # so an overlapped frame is captured only above the threshold
+        if interferers and sinr_db < self.cfg.capture_threshold_db:
+            return "collided"
+        if draw < 1.0 - self.frame_error(sinr_db):
             return None
         return "collided" if interferers else "snr"
 

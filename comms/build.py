@@ -70,7 +70,8 @@ def acoustic_settings(cfg, vehicle_ids) -> AcousticSettings:
     """``[channel.acoustic]`` (runtime/config_acoustic.py) as the medium's settings."""
     return AcousticSettings(cfg.profile(), cfg.mac, tuple(cfg.order) or tuple(sorted(vehicle_ids)),
                             cfg.slot_s, cfg.guard_s, cfg.encoding, cfg.capture, cfg.spreading_k,
-                            cfg.shipping, cfg.wind_mps, cfg.sound_speed_mps)
+                            cfg.shipping, cfg.wind_mps, cfg.sound_speed_mps,
+                            cfg.capture_threshold_db)
 
 
 def channel_from_scenario(scn, positions=None) -> Channel:

@@ -24,6 +24,9 @@ class AcousticCfg(Section):
     order: list[VehicleId] = []              # TDMA slot owners of one cycle ([]: ids sorted)
     encoding: Literal["compact", "full"] = "compact"
     capture: Literal["sinr", "none"] = "sinr"
+    # capture = "sinr": an overlapped frame below this SINR [dB, in band] is lost (ns-3 UAN
+    # UanPhyPerGenDefault's Threshold, 8 dB); above it, the SINR draw decides
+    capture_threshold_db: Annotated[float, Field(ge=-20, le=60)] = 8.0
     spreading_k: Annotated[float, Field(ge=1, le=2)] = 1.5   # 1 cylindrical .. 2 spherical
     shipping: Annotated[float, Field(ge=0, le=1)] = 0.5      # shipping activity
     wind_mps: Annotated[float, Field(ge=0, le=30)] = 0.0

@@ -3,6 +3,8 @@ positions: TDMA slots, ALOHA collisions and capture, half duplex, propagation, o
 independence, accounting; its frames (comms/acoustic_frames.py)."""
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import random
 
@@ -144,6 +146,23 @@ def test_with_sinr_capture_a_strong_near_frame_survives_a_weak_far_one():
     assert by_src == {2: "delivered", 3: "dropped:collided"}
 
 
+def test_with_sinr_capture_frames_at_equal_power_collide_below_the_threshold():
+    """Two frames reaching vehicle 1 at equal power (SINR 0 dB): both lost at the default
+    8 dB threshold, though FSK's Eb/N0 (SINR + 17 dB) alone would pass them; with a
+    threshold below 0 dB the SINR draw decides, and passes them."""
+    pos = {1: (0.0, 0.0), 2: (100.0, 0.0), 3: (-100.0, 0.0)}
+    recipients = {1: (2, 3), 2: (1,), 3: (1,)}
+    for threshold, fate in ((8.0, "dropped:collided"), (-3.0, "delivered")):
+        m = make("aloha", "sinr", pos, recipients=recipients)
+        m.cfg = dataclasses.replace(m.cfg, capture_threshold_db=threshold)
+        send(m, 2, 1, 1.0)
+        send(m, 3, 1, 1.5)
+        run_until(m, 10.0)
+        assert m.frame_error(0.0) < 1e-6   # the draw alone would pass both
+        assert fates(m, dst=1) == [fate, fate], threshold
+        assert m.acoustic_summary(10.0)["collisions"] == (2 if fate != "delivered" else 0)
+
+
 def test_a_modem_transmitting_while_a_frame_reaches_it_gets_nothing():
     m = make("aloha")
     send(m, 1, 1, 1.0)
@@ -182,13 +201,14 @@ def test_far_beyond_range_frames_fail_as_snr():
 @pytest.mark.parametrize("mac", ["tdma", "aloha"])
 def test_the_ledger_does_not_depend_on_the_order_senders_reach_the_router(mac):
     rnd = random.Random(11)
+    rate = 0.08 if mac == "tdma" else 0.03   # ALOHA: sparse enough that some frames get through
     plan = []   # per tick: [(sender, seq, kind, dst, gamma)]
     seq = {1: 0, 2: 0, 3: 0}
     for k in range(1, 1500):
         tick = []
         for i in (1, 2, 3):
             for _ in range(2 if rnd.random() < 0.05 else 1):
-                if rnd.random() < 0.08:
+                if rnd.random() < rate:
                     seq[i] += 1
                     tick.append((i, seq[i], STATE, 0, rnd.uniform(0, 100)))
         plan.append((k, tick))
@@ -210,7 +230,8 @@ def test_the_ledger_does_not_depend_on_the_order_senders_reach_the_router(mac):
 
     a, b = play(1), play(2)
     assert a == b
-    assert {"delivered", "dropped:replaced"} <= {r["fate"] for r in a[0]}
+    expected = {"delivered", "dropped:replaced"} | ({"dropped:collided"} if mac == "aloha" else set())
+    assert expected <= {r["fate"] for r in a[0]}
 
 
 # ---- accounting -----------------------------------------------------------------------------

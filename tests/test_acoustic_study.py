@@ -108,3 +108,14 @@ def test_delay_protocol_timings_rescaled_to_the_tdma_cycle():
     hs = protocol_overrides("handshake", 12.0, 2.1)
     assert {"coordination.handshake_timeout_s=28.7",
             "coordination.handshake_margin_s=12.0"} <= set(hs)
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--seeds", "1,x"], "--seeds"), (["--jobs", "0"], "--jobs"), (["--duration", "nan"], "--duration"),
+    (["--duration", "-5"], "--duration"), (["--estimators", "anchor,bogus"], "bogus"),
+    (["--out", "/nonexistent-dir/x.png"], "does not exist")])
+def test_hostile_arguments_exit_2_naming_the_argument_and_run_nothing(argv, named, capsys):
+    from tools.acoustic_study import main
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and named in capsys.readouterr().err

@@ -283,9 +283,18 @@ def main(argv=None) -> int:
     if args.quick:
         estimators, args.duration = estimators[:1], args.duration or 60.0
     bad = [e for e in estimators if e not in ESTIMATORS]
-    if bad or args.jobs < 1 or (args.duration or 1) <= 0:
-        ap.error(f"unknown estimators {bad}" if bad else "--jobs >= 1, --duration > 0")
-    seeds = [int(s) for s in args.seeds.split(",")]
+    if bad:
+        ap.error(f"--estimators: unknown {bad}; allowed: {', '.join(ESTIMATORS)}")
+    if not 1 <= args.jobs <= 64:
+        ap.error(f"--jobs {args.jobs}: expected 1..64")
+    if args.duration is not None and not 0 < args.duration <= 1e5:   # NaN fails too
+        ap.error(f"--duration {args.duration}: expected 0 < s <= 100000")
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        ap.error(f"--seeds {args.seeds!r}: expected comma-separated integers, e.g. 1,2")
+    if not args.out.parent.is_dir():
+        ap.error(f"--out {args.out}: the folder {args.out.parent} does not exist")
     media = QUICK_MEDIA if args.quick else tuple(MEDIA)
     base = [f"run.duration_s={args.duration!r}"] if args.duration else []
     from runtime.config import load_scenario

@@ -192,6 +192,7 @@ REALTIME_FILES = {"test_under_load.py", "test_ardupilot_profile.py", "test_mavpr
 REALTIME_TESTS = {
     ("test_mavlink_link.py", "test_udp_exchange_setpoint_and_measurement"),  # a bounded empty wait
     ("test_multiprocess.py", "test_realtime_mode_runs_on_the_wall_clock"),
+    ("test_multiprocess.py", "test_the_acoustic_medium_keeps_its_slots_in_real_time"),
     ("test_multiprocess.py", "test_sigterm_and_harness_death_under_cpu_load_leave_no_process"),
     ("test_multiprocess.py", "test_a_silent_vehicle_is_lost_its_neighbours_told_and_the_run_ends_naming_it"),
     ("test_multiprocess.py", "test_a_realtime_run_until_the_path_end_ends_cleanly"),

@@ -82,6 +82,31 @@ def test_lockstep_with_the_acoustic_medium_reproduces_inprocess(tmp_path, name):
     assert m_lock["acoustic"]["frames_delivered"] > 0 and m_lock["messages_submitted"] > 5
 
 
+def test_the_acoustic_medium_keeps_its_slots_in_real_time(tmp_path):
+    """TDMA on the fast modem (1 s slots, 3 s cycle) in real time: frames go, each leaves
+    in its sender's slot on the mission clock (its reception ends one airtime and a
+    propagation of tens of metres after a slot start of the sender), every record ends
+    with a fate, and the acoustic block adds up."""
+    out = tmp_path / "rt"
+    assert main(["run", str(ROOT / "configs" / "examples" / "acoustic-tdma.toml"), "--mode",
+                 "realtime", "--duration", "12", "--out", str(out), "--quiet", "--no-plots",
+                 "--port-base", "auto", "--set", "channel.acoustic.modem=s2c_r_18_34",
+                 "--set", "channel.acoustic.slot_s=1", "--set", "channel.acoustic.guard_s=0.5"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    ac = m["acoustic"]
+    assert ac["mac"] == "tdma" and ac["frames_sent"] > 0 and ac["frames_delivered"] > 0
+    assert 0 < ac["channel_utilization"] <= ac["frame_airtime_s"] / 1.0 + 1e-9   # <= 1 per slot
+    records = [json.loads(line) for line in (out / "router.jsonl").read_text().splitlines()]
+    assert records and all(r["fate"] in ("delivered", "in_flight") or r["fate"].startswith("dropped:")
+                           for r in records)
+    order = [1, 2, 3]
+    for r in (r for r in records if r["fate"] == "delivered"):
+        left = r["t_due"] - ac["frame_airtime_s"]     # start + propagation [s, mission time]
+        into_slot = (left - order.index(r["src"]) * 1.0) % 3.0
+        assert 0.0 <= into_slot < 0.1, r             # < 0.1 s: ranges under 150 m
+    assert m["router_rejected"] == {}
+
+
 def test_distance_dependent_delay_uses_ground_truth_in_both_modes(tmp_path):
     """The plants feed their true positions to the router (never to a vehicle)."""
     scenario = tmp_path / "distance.toml"

@@ -1,6 +1,6 @@
 """The paper's claims re-measured over acoustic TDMA: configs/examples/acoustic-tdma.toml
 (the paper's fleet, Micro-Modem FSK, 18-byte frames of 2.1 s, 4 s slots: a 12 s cycle),
-full length (520 s), seed 1, in process. Six runs, ~10 s.
+full length (520 s), seed 1, in process. Seven runs, ~12 s.
 
 Measured (seed 1): Strategy II event-triggered: formation rms 5.32 m, pf_distance_sum rms
 14.6 m, xi_final 4.49 m, 35 frames, 73.5 s airtime, 3.91 kJ; Strategy I: 3.90 m, 23.0 m,
@@ -16,6 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from tools.acoustic_study import protocol_overrides  # noqa: E402
 from tools.estimator_table import simulate_metrics  # noqa: E402
 
 TDMA = ROOT / "configs" / "examples" / "acoustic-tdma.toml"
@@ -33,7 +34,9 @@ def runs():
             # a medium that loses every frame (source level 100 dB in a 30 m/s gale: SNR ~ -20 dB)
             "s2_deaf": (TDMA, ["channel.acoustic.source_level_db=100",
                                "channel.acoustic.wind_mps=30", "channel.acoustic.shipping=1"]),
-            "s1_periodic": (TDMA, ["outer_loop.strategy=1", *PERIODIC])}
+            "s1_periodic": (TDMA, ["outer_loop.strategy=1", *PERIODIC]),
+            # the Sec. 4.3 handshake timed to the 12 s cycle (tools/acoustic_study.py)
+            "s2_handshake": (TDMA, protocol_overrides("handshake", 3 * SLOT_S, AIRTIME_S))}
     return {k: simulate_metrics(p, 1, ov) for k, (p, ov) in todo.items()}
 
 
@@ -99,3 +102,18 @@ def test_coordination_stays_bounded_under_tdma(runs):
     assert deaf["coordination_error_final"] > 2 * runs["s2"]["coordination_error_final"]
     # Strategy I periodic sends every slot too, and stays coordinated (targets together)
     assert runs["s1_periodic"]["coordination_error_final"] <= 0.6
+
+
+def test_with_the_handshake_timed_to_the_cycle_both_claims_hold_under_tdma(runs):
+    """The delays of TDMA are what Sec. 4.3's protocols are for: with the handshake timed
+    to the 12 s cycle, event-triggered Strategy II beats Strategy I in formation and in
+    path following again, coordinated, with about a third of every slot's airtime and
+    energy. Measured (seed 1): formation rms 3.69 m against 3.90 m, xi_final 0.26 m,
+    44 frames, 92.4 s, 4.85 kJ (every slot: 129 frames, 270.9 s, 13.7 kJ)."""
+    hs, s1, per = runs["s2_handshake"], runs["s1"], runs["s2_periodic"]
+    assert hs["formation_error_rms_m"] < s1["formation_error_rms_m"]
+    assert hs["formation_error_rms_m"] < runs["s2"]["formation_error_rms_m"] - 1.0
+    assert hs["pf_distance_sum_rms_m"] < 0.75 * s1["pf_distance_sum_rms_m"]
+    assert hs["coordination_error_final"] < 0.1 * runs["s2"]["coordination_error_final"]
+    assert hs["acoustic"]["airtime_s"] < 0.45 * per["acoustic"]["airtime_s"]
+    assert hs["acoustic"]["energy_j"] < 0.45 * per["acoustic"]["energy_j"]

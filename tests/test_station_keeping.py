@@ -270,3 +270,46 @@ def test_a_bad_first_sample_is_left_behind():
         k += 1
     est = navigate(est, k * DT_US, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 5.0)
     assert (est.x_m, est.y_m) == (1.0, 2.0)
+
+
+@pytest.mark.parametrize("vehicle_type", ["submarine", "surface_boat"])
+def test_a_passive_faces_control_tick_is_the_one_through_its_hooks(vehicle_type):
+    """SilFace says it is passive and a control tick leaves its hooks out: the same
+    ticks through them (the face told otherwise) give the same floats, drops and events,
+    over setpoints the guard passes and drops, a failsafe and a hold."""
+    hooked = SilFace()
+    hooked.passive = False
+    ticks = []
+    for face in (SilFace(), hooked):
+        v = Vehicle("run.seed=4", f"mavlink.vehicle_type={vehicle_type}")
+        v.step = VehicleStep(v.plant, v.fc, face, DT_US)
+        assert v.step.passive is face.passive
+        v.fc.start_guided(0.0)
+        out = []
+        for k in range(400):
+            if k < 150:   # then the companion goes silent: the heartbeat failsafe
+                v.fc.state.on_companion_heartbeat(v.step.now_s())
+            stamp = v.plant.t_us - (10 * DT_US if k % 7 == 3 else 0)   # some too old
+            out.append(v.step.control_tick(Setpoint(stamp, 1.0 + 0.001 * k, 0.01)))
+            if k == 300:
+                v.mode("POSHOLD" if vehicle_type == "submarine" else "HOLD")
+        ticks.append((out, v.plant.state, v.plant.steps, v.plant.saturated_steps,
+                      v.plant.thrust, dict(v.fc.drops), v.fc.state.events, v.fc.estimate,
+                      v.fc.hold_point))
+    assert ticks[0] == ticks[1]
+    assert ticks[0][5] and any(e.kind == "failsafe" for e in ticks[0][6])
+
+
+def test_advance_is_its_plant_steps():
+    """PlantNode.advance (one control period in one loop) == steps_per_tick calls of
+    PlantNode.step: the same state, sensor samples and counts."""
+    a, b = Vehicle("run.seed=5").plant, Vehicle("run.seed=5").plant
+    for k in range(300):
+        sp, motors = Setpoint(a.t_us, 1.5 * math.sin(0.01 * k), 0.05), k % 50 != 7
+        m = a.advance(sp, motors)
+        for _ in range(b.steps_per_tick):
+            b.step(sp, motors)
+        assert m == b.measurement()
+        assert (a.state, a.sample, a.t_us, a.v_hat, a.u_filt, a.r_filt, a.thrust) == \
+            (b.state, b.sample, b.t_us, b.v_hat, b.u_filt, b.r_filt, b.thrust)
+    assert (a.steps, a.saturated_steps) == (b.steps, b.saturated_steps) and a.saturated_steps

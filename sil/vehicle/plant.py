@@ -67,38 +67,61 @@ class PlantNode:
 
     def advance(self, setpoint: Setpoint, motors_on: bool = True) -> Measurement:
         """Hold ``setpoint`` for one control period; return the measurement at its end."""
-        for _ in range(self.steps_per_tick):
-            self.step(setpoint, motors_on)
+        self._run(setpoint, motors_on, self.steps_per_tick)
         return self.measurement()
-
-    def _resample(self) -> None:
-        """Sensors at the current time: truth + seeded Gaussian noise (blocks of draws)."""
-        draws = self._draws
-        if not draws:
-            draws = self._draws = self.rng.standard_normal((_NOISE_BLOCK, 5)).tolist()[::-1]
-        nx, ny, npsi, nu, nr = draws.pop()
-        n, state = self.noise, self.state
-        self.sample = (state[0] + n.position_m * nx, state[1] + n.position_m * ny,
-                       state[2] + n.heading_rad * npsi, state[3] + n.surge_mps * nu,
-                       state[5] + n.yaw_rate_rps * nr)
-        self._measurement = None   # built from this sample when asked
 
     def step(self, setpoint: Setpoint, motors_on: bool = True) -> None:
         """One plant step: sensors -> inner loop -> saturation -> RK4 over dt.
 
         Motors off (disarmed): no thrust or torque; the inner loop's filters and sway
         estimate still run, on the references it is given."""
-        p, g, dt = self.params, self.gains, self.dt
+        self._run(setpoint, motors_on, 1)
+
+    def _run(self, setpoint: Setpoint, motors_on: bool, n: int) -> None:
+        """``n`` plant steps (``step``) holding ``setpoint``, each ending with the
+        sensors at its end (truth + seeded Gaussian noise, drawn in blocks). Written
+        with the node's state in locals, stored back once (the simulator's hottest loop);
+        the parameters, gains and noise are read once: they change only between ticks."""
+        p, g, dt, current = self.params, self.gains, self.dt, self.current
         u_d, r_d = setpoint.surge_mps, setpoint.yaw_rate_rps
-        sample = self.sample
-        tau_u, tau_r, clipped, self.u_filt, self.r_filt, self.v_hat = inner_loop_step(
-            p, g, sample[3], sample[4], self.v_hat, self.u_filt, self.r_filt, u_d, r_d, dt)
-        if not motors_on:
-            tau_u = tau_r = 0.0
-        elif clipped:
-            self.saturated_steps += 1
-        self.thrust = tau_u
-        self.state = rk4_step(self.state, (tau_u, tau_r), self.current, p, dt)
-        self.t_us += self.dt_us
-        self.steps += 1
-        self._resample()
+        noise = self.noise
+        s_pos, s_psi, s_u, s_r = (noise.position_m, noise.heading_rad, noise.surge_mps,
+                                  noise.yaw_rate_rps)
+        state, sample, draws = self.state, self.sample, self._draws
+        v_hat, u_filt, r_filt = self.v_hat, self.u_filt, self.r_filt
+        tau_u, saturated = self.thrust, 0
+        for _ in range(n):
+            tau_u, tau_r, clipped, u_filt, r_filt, v_hat = inner_loop_step(
+                p, g, sample[3], sample[4], v_hat, u_filt, r_filt, u_d, r_d, dt)
+            if not motors_on:
+                tau_u = tau_r = 0.0
+            elif clipped:
+                saturated += 1
+            state = rk4_step(state, (tau_u, tau_r), current, p, dt)
+            if not draws:
+                draws = self._draws = self._noise_block()
+            nx, ny, npsi, nu, nr = draws.pop()
+            sample = (state[0] + s_pos * nx, state[1] + s_pos * ny, state[2] + s_psi * npsi,
+                      state[3] + s_u * nu, state[5] + s_r * nr)
+        self.state, self.sample, self.thrust = state, sample, tau_u
+        self.v_hat, self.u_filt, self.r_filt = v_hat, u_filt, r_filt
+        self.t_us += n * self.dt_us
+        self.steps += n
+        self.saturated_steps += saturated
+        self._measurement = None   # built from the new sample when asked
+
+    def _noise_block(self) -> list:
+        """The next _NOISE_BLOCK draws of (x, y, psi, u, r) noise, to be taken by ``pop``."""
+        return self.rng.standard_normal((_NOISE_BLOCK, 5)).tolist()[::-1]
+
+    def _resample(self) -> None:
+        """Sensors at the current time (at the start): truth + seeded Gaussian noise."""
+        draws = self._draws
+        if not draws:
+            draws = self._draws = self._noise_block()
+        nx, ny, npsi, nu, nr = draws.pop()
+        n, state = self.noise, self.state
+        self.sample = (state[0] + n.position_m * nx, state[1] + n.position_m * ny,
+                       state[2] + n.heading_rad * npsi, state[3] + n.surge_mps * nu,
+                       state[5] + n.yaw_rate_rps * nr)
+        self._measurement = None   # built from this sample when asked

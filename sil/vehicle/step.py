@@ -7,6 +7,8 @@ references the flight controller gives the inner loop (from the sensor sample at
 its position hold reads the sensors, never the truth), then the dynamics over one
 control period [t_k, t_k+1] at the plant rate. Real time runs the same pieces one plant
 step at a time (``check``, ``accept``, ``references``), taking setpoints as they come.
+A passive face (``SilFace.passive``: its hooks are the failsafes and change nothing
+else) is left out of a control tick, as decided when the step is made.
 What the sensors send each tick (``measurements``) includes the scenario's forged
 samples.
 """
@@ -21,6 +23,7 @@ class VehicleStep:
         ``face``: the profile's face (sil/vehicle/faces/); ``dt_us``: the control period;
         ``faults``: the scenario's measurement faults of this vehicle (tick, kind)."""
         self.plant, self.fc, self.face, self.dt_us = plant, fc, face, dt_us
+        self.passive = face.passive
         self.faults: dict[int, list[str]] = {}
         for tick, kind in faults:
             self.faults.setdefault(tick, []).append(kind)
@@ -68,9 +71,26 @@ class VehicleStep:
     def control_tick(self, sp: Setpoint) -> Measurement:
         """Tick k on setpoint k (a dropped one still ends the tick: the vehicle keeps the
         last accepted one); the measurement at t_k+1."""
+        if self.passive:
+            return self._passive_tick(sp)
         self.check()
         self.accept(sp)
         return self.plant.advance(*self.references())
+
+    def _passive_tick(self, sp: Setpoint) -> Measurement:
+        """``control_tick`` on a passive face: ``check``, ``accept`` and ``references``
+        as they are with its hooks left out (the face's check is the failsafes; its
+        target, on_target and references change nothing)."""
+        plant, fc = self.plant, self.fc
+        t_us = plant.t_us
+        now = t_us * 1e-6
+        fc.state.check(now)
+        reason = fc.accept(sp, now)
+        if reason is not None:
+            fc.drops[reason] = fc.drops.get(reason, 0) + 1
+        sample = plant.measurement() if fc.holds_position else None
+        u, r, motors = fc.references(sample, plant.v_hat)
+        return plant.advance(Setpoint(t_us, u, r), motors)
 
 
 def forged_measurement(m: Measurement, kind: str, dt_us: int) -> Measurement:

@@ -6,8 +6,10 @@ A face decides what the flight controller makes of a companion's setpoint (``tar
 (``check``), the refusals of arming and mode changes (``arm_refusal``,
 ``mode_refusal``), what the vehicle sends on its companion link each tick and on
 silence (``publish``, ``resend``), the streams it starts with, its telemetry clock, and
-how long it may take to boot. The autopilot's side of each profile is autopilot/profiles/.
-Adding a profile is adding a file here (and one there) and its name to ``FACES``.
+how long it may take to boot. A face whose hooks add nothing to the flight
+controller's own rules says so (``passive``), and a control tick leaves them out.
+The autopilot's side of each profile is autopilot/profiles/. Adding a profile is
+adding a file here (and one there) and its name to ``FACES``.
 """
 from __future__ import annotations
 

@@ -32,6 +32,7 @@ TIMEOUT_TEXT = "target not received last 3secs, stopping"
 class ArdupilotFace:
     codec_stock = True           # HEARTBEAT says MAV_AUTOPILOT_ARDUPILOTMEGA
     companion_rates = {"HEARTBEAT": 1.0}   # Rover streams its HEARTBEAT from boot
+    passive = False              # its target, references and timeout are Rover's own
 
     def __init__(self, cfg, boot_s):
         """``cfg``: the scenario's [ardupilot] section; ``boot_s()``: seconds since boot."""

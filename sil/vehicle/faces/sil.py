@@ -16,6 +16,10 @@ class SilFace:
     codec_stock = False          # not a stock Rover (either face says ArduPilot: comms/mavlink_vehicle.py)
     companion_rates: dict[str, float] = {}   # streams at boot: none (ODOMETRY goes every tick)
     boot_extra_s = 0.0           # no boot delay before it can be armed
+    # its check, target, on_target and references add nothing to the flight controller's
+    # own rules (the failsafes; setpoints and references as they come): a control tick
+    # leaves them out (sil/vehicle/step.py)
+    passive = True
 
     def __init__(self, cfg=None, boot_s=None):
         self.stopped = False     # never stops on its own: its failsafes hold instead

@@ -134,8 +134,9 @@ class RouterProcess(Node):
         """The vehicles' READY marks (0.5 s at most); True if anything was released
         since the last call (a payload on Zenoh's thread counts)."""
         before = self.progress
-        with self.lock:
-            self.report_progress()
+        if time.monotonic() - self.last_progress >= PROGRESS_S:   # the lock only when due
+            with self.lock:
+                self.report_progress()
         self.take_marks(0.5)
         if self.link.handler_error is not None:
             raise self.link.handler_error

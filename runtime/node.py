@@ -144,20 +144,35 @@ class Node:
                 text = what() if callable(what) else what
                 raise Stalled(f"{self.name}: no {text} in {limit:.0f} s")
 
+    def await_tick(self, k: int) -> None:
+        """``wait(awaiting(k), due(k), inputs(k))`` once ``due(k)`` said no, without the
+        three closures and the second ``due`` a ``wait`` would cost on every tick."""
+        due, inputs, limit = self.due, self.inputs, self.stall_s
+        last = time.monotonic()
+        while True:
+            if inputs(k):
+                last = time.monotonic()
+            elif time.monotonic() - last > limit:
+                raise Stalled(f"{self.name}: no {self.awaiting(k)} in {limit:.0f} s")
+            if due(k):
+                return
+
     def run_lockstep(self) -> dict:
         """The lockstep driver; the loop's statistics (wall from tick 0's start, the
         wait before it as ``start_barrier_s``, CPU of the loop, ticks)."""
         cpu0 = cpu_times()
         t0 = t_start = time.perf_counter()
         self.begin_lockstep()
+        running, due, step = self.running, self.due, self.step   # looked up once, not per tick
         k = 0
-        while self.running(k):
-            self.wait(lambda: self.awaiting(k), lambda: self.due(k), lambda: self.inputs(k))
-            if not self.running(k):   # the end came while tick k waited
+        while running(k):
+            if not due(k):
+                self.await_tick(k)
+            if not running(k):   # the end came while tick k waited
                 break
             if k == 0:
                 t_start = time.perf_counter()
-            self.step(k)
+            step(k)
             k += 1
         wall = time.perf_counter() - t_start
         self.finish_lockstep()

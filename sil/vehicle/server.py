@@ -76,6 +76,8 @@ class VehicleServer:
     def announce(self) -> None:
         """STATUSTEXT for every state-machine event not yet announced, on every link."""
         events = self.fc.state.events
+        if len(events) == self._announced:   # the usual case, a few times a tick
+            return
         for ev in events[self._announced:]:
             for name, codec in self.codecs.items():
                 self.out[name].extend(codec.statustext(_SEVERITY.get(ev.kind, "info"), ev.text))

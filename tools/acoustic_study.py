@@ -39,7 +39,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from autopilot.core.coordinator import ESTIMATORS  # noqa: E402
-from tools.epsilon_tradeoff import period_ticks, write_csv  # noqa: E402
+from tools.epsilon_tradeoff import add_study_arguments, period_ticks, write_csv  # noqa: E402
 from tools.estimator_table import PAPER, fleet_file, run_all, simulate_metrics  # noqa: E402
 
 EXAMPLE = ROOT / "configs" / "examples" / "acoustic-tdma.toml"
@@ -273,11 +273,7 @@ def main(argv=None) -> int:
                     help=f"a tiny grid: 60 s runs, the first estimator, {', '.join(QUICK_MEDIA)}")
     ap.add_argument("--estimators", default=",".join(ESTIMATORS),
                     help="comma-separated subset of %(default)s; the first sets the budgets")
-    ap.add_argument("--seeds", default="1", help="comma-separated seeds, points are means")
-    ap.add_argument("--duration", type=float, help="run.duration_s of every run [s]")
-    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
-    ap.add_argument("--out", type=Path, default=Path("acoustic-study.png"), help="the PNG")
-    ap.add_argument("--csv", type=Path, help="also write every point here")
+    add_study_arguments(ap, Path("acoustic-study.png"))
     args = ap.parse_args(argv)
     estimators = args.estimators.split(",")
     if args.quick:

@@ -156,6 +156,15 @@ def plot(rows, out: Path, title: str) -> None:
     _save(fig, out)
 
 
+def add_study_arguments(ap, png: Path) -> None:
+    """The arguments every study tool shares (this one, tools/acoustic_study.py)."""
+    ap.add_argument("--seeds", default="1", help="comma-separated seeds, points are means")
+    ap.add_argument("--duration", type=float, help="run.duration_s of every run [s]")
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
+    ap.add_argument("--out", type=Path, default=png, help="the PNG")
+    ap.add_argument("--csv", type=Path, help="also write every point here")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -168,11 +177,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", type=Path, default=SCENARIO,
                     help="an event-triggered scenario (default: the paper's, %(default)s); e.g. a "
                          "chain from tools/fleet.py, where no per-link block is exact")
-    ap.add_argument("--seeds", default="1", help="comma-separated seeds, points are means")
-    ap.add_argument("--duration", type=float, help="run.duration_s of every run [s]")
-    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
-    ap.add_argument("--out", type=Path, default=Path("epsilon-tradeoff.png"), help="the PNG")
-    ap.add_argument("--csv", type=Path, help="also write every point here")
+    add_study_arguments(ap, Path("epsilon-tradeoff.png"))
     args = ap.parse_args(argv)
     try:
         eps2 = [float(e) for e in args.eps2.split(",")]

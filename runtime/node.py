@@ -129,32 +129,22 @@ class Node:
 
     # ---- owned by the base ------------------------------------------------------------
 
-    def wait(self, what, done, poll, stall_s: float | None = None) -> None:
-        """Poll until ``done()``; ``poll()`` False for ``stall_s`` (default the node's)
-        in a row: ``Stalled``. ``what``: a text, or a callable giving it (made only for
-        the message: the lockstep driver waits every tick)."""
-        if done():
+    def wait(self, what, done, poll, *args, stall_s: float | None = None) -> None:
+        """Poll until ``done(*args)``; ``poll(*args)`` False for ``stall_s`` (default the
+        node's) in a row: ``Stalled``. ``what``: a text, or a callable of ``args`` giving
+        it (made only for the message). The lockstep driver waits every tick with the tick
+        as ``args`` (``wait(self.awaiting, self.due, self.inputs, k)``): no closure a tick."""
+        if done(*args):
             return
         limit = self.stall_s if stall_s is None else stall_s
         last = time.monotonic()
-        while not done():
-            if poll():
-                last = time.monotonic()
-            elif time.monotonic() - last > limit:
-                text = what() if callable(what) else what
-                raise Stalled(f"{self.name}: no {text} in {limit:.0f} s")
-
-    def await_tick(self, k: int) -> None:
-        """``wait(awaiting(k), due(k), inputs(k))`` once ``due(k)`` said no, without the
-        three closures and the second ``due`` a ``wait`` would cost on every tick."""
-        due, inputs, limit = self.due, self.inputs, self.stall_s
-        last = time.monotonic()
         while True:
-            if inputs(k):
+            if poll(*args):
                 last = time.monotonic()
             elif time.monotonic() - last > limit:
-                raise Stalled(f"{self.name}: no {self.awaiting(k)} in {limit:.0f} s")
-            if due(k):
+                text = what(*args) if callable(what) else what
+                raise Stalled(f"{self.name}: no {text} in {limit:.0f} s")
+            if done(*args):
                 return
 
     def run_lockstep(self) -> dict:
@@ -163,11 +153,10 @@ class Node:
         cpu0 = cpu_times()
         t0 = t_start = time.perf_counter()
         self.begin_lockstep()
-        running, due, step = self.running, self.due, self.step   # looked up once, not per tick
+        running, due, inputs, step = self.running, self.due, self.inputs, self.step
         k = 0
         while running(k):
-            if not due(k):
-                self.await_tick(k)
+            self.wait(self.awaiting, due, inputs, k)
             if not running(k):   # the end came while tick k waited
                 break
             if k == 0:

@@ -290,7 +290,7 @@ class PlantProcess(Node):
         mark (a setpoint stamped t_n); a run until the path end ends on the shutdown."""
         n = self.n_ticks
         if not self.shut_down():
-            self.wait(f"setpoint for tick {n}", lambda: self.due(n), lambda: self.inputs(n))
+            self.wait(self.awaiting, self.due, self.inputs, n)
         self.say_shutdown()
 
     # ---- real-time hooks ------------------------------------------------------------

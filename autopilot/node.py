@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import partial
 
 from autopilot.core.coordinator import CoordinationParams, Coordinator
 from autopilot.core.kalman_observer import KalmanObserver, KalmanTuning
@@ -28,11 +27,7 @@ from autopilot.core.outer_loop import (OuterLoopGains, gamma_accel_strategy2,
 from autopilot.core.paths import LanePath
 from autopilot.core.surge_model import SurgeResponse, surge_step
 from comms.messages import ACK, JOINED, LOST, STATE, GammaMessage
-from runtime.signals import Measurement, Setpoint
-
-# built as its tuple on the per-tick path (the same fields; NamedTuple's own constructor
-# costs a Python-level call more), as sil/vehicle/firmware/station_keeping.py builds its Estimate
-_new_setpoint = partial(tuple.__new__, Setpoint)
+from runtime.signals import Measurement, setpoint_of
 
 
 @dataclass(frozen=True)
@@ -201,7 +196,7 @@ class AutopilotNode:
             self.gamma_dot += self.dt * accel
         self.coordinator.advance(self.dt)
         outbox = self._outbox(meas.t_us + cfg.dt_us)
-        return _new_setpoint((meas.t_us, u_d, r_d)), outbox, telemetry
+        return setpoint_of((meas.t_us, u_d, r_d)), outbox, telemetry
 
     def _surge(self, measured: float, u_d: float) -> float:
         """The observer's surge through the water over [t_k, t_k+1] [m/s]: the measured

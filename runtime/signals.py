@@ -6,6 +6,7 @@ microseconds (MAVLink's ``time_usec``), so ticks never drift.
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 
@@ -26,3 +27,9 @@ class Setpoint(NamedTuple):
     t_us: int
     surge_mps: float     # u_d [m/s]
     yaw_rate_rps: float  # r_d [rad/s]
+
+
+# Built from a tuple of their fields on the per-tick path: the same objects, without
+# the NamedTuple constructor's Python-level call (``setpoint_of((t_us, u_d, r_d))``).
+setpoint_of = partial(tuple.__new__, Setpoint)
+measurement_of = partial(tuple.__new__, Measurement)

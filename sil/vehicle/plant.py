@@ -11,19 +11,15 @@ contains sway or current (Property 2). Ground truth is read through ``truth``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 
-from runtime.signals import Measurement, Setpoint
+from runtime.signals import Measurement, Setpoint, measurement_of
 from runtime.vehicle import VehicleParams
 from sil.dynamics.inner_loop import InnerLoopGains, inner_loop_step
 from sil.dynamics.model import State, rk4_step
 
 _NOISE_BLOCK = 4096  # sensor-noise draws generated at once (same stream, fewer calls)
-# built as its tuple on the per-tick path (the same fields; NamedTuple's own constructor
-# costs a Python-level call more), as sil/vehicle/firmware/station_keeping.py builds its Estimate
-_new_measurement = partial(tuple.__new__, Measurement)
 
 
 @dataclass(frozen=True)
@@ -65,7 +61,7 @@ class PlantNode:
         controller and the links each read it every tick)."""
         m = self._measurement
         if m is None:
-            m = self._measurement = _new_measurement((self.t_us, *self.sample))
+            m = self._measurement = measurement_of((self.t_us, *self.sample))
         return m
 
     def advance(self, setpoint: Setpoint, motors_on: bool = True) -> Measurement:

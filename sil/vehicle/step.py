@@ -14,13 +14,7 @@ samples.
 """
 from __future__ import annotations
 
-from functools import partial
-
-from runtime.signals import Measurement, Setpoint
-
-# built as its tuple on the per-tick path (the same fields; NamedTuple's own constructor
-# costs a Python-level call more), as sil/vehicle/firmware/station_keeping.py builds its Estimate
-_new_setpoint = partial(tuple.__new__, Setpoint)
+from runtime.signals import Measurement, Setpoint, setpoint_of
 
 
 class VehicleStep:
@@ -96,7 +90,7 @@ class VehicleStep:
             fc.drops[reason] = fc.drops.get(reason, 0) + 1
         sample = plant.measurement() if fc.holds_position else None
         u, r, motors = fc.references(sample, plant.v_hat)
-        return plant.advance(_new_setpoint((t_us, u, r)), motors)
+        return plant.advance(setpoint_of((t_us, u, r)), motors)
 
 
 def forged_measurement(m: Measurement, kind: str, dt_us: int) -> Measurement:

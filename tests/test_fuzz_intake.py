@@ -186,3 +186,28 @@ def test_router_with_true_positions_refuses_stamps_outside_the_lockstep_window(i
 def _submitted_messages(router) -> int:
     """Messages (not copies) the channel has taken: one ledger record per recipient."""
     return len({(r.src, r.seq) for r in router.channel.ledger})
+
+
+@FUZZ
+@given(st.integers(0, 2**32 - 1), st.floats(allow_nan=True, allow_infinity=True),
+       st.floats(allow_nan=True, allow_infinity=True), st.integers(0, 8), st.integers(0, 255),
+       st.integers(0, 2**32 - 1), st.integers(0, 65535))
+def test_any_message_the_router_accepts_crosses_the_compact_frame_clamped(seq, t_send, gamma,
+                                                                           kind, sender, ack_seq,
+                                                                           ack_sender):
+    """Whatever valid gamma message reaches the acoustic medium (hostile stamps, huge
+    gammas, any seq): its compact frame encodes, decodes, and carries values within the
+    frame's fields (clamped, never wrapped), or the wire codec refused it before."""
+    from comms.acoustic_frames import decode_frame, encode_frame
+    try:
+        msg = decode(encode(GammaMessage(sender, seq, t_send, gamma, kind, ack_sender, ack_seq)))
+    except (struct.error, ValueError, OverflowError, DecodeError):
+        return
+    got = decode_frame(encode_frame(msg), "compact", lambda i: seq if i == sender else ack_seq)
+    assert (got.sender, got.kind, got.seq) == (msg.sender, msg.kind, msg.seq)
+    assert 0.0 <= got.t_send <= (2**32 - 1) / 1000 and abs(got.t_send - msg.t_send) <= 5e-4 \
+        or msg.t_send * 1000 > 2**32 - 1
+    scale = 1000.0
+    assert abs(got.gamma) <= (2**31 - 1) / scale
+    if abs(msg.gamma * scale) < 2**31 - 1:
+        assert abs(got.gamma - msg.gamma) <= 0.5 / scale + 1e-12

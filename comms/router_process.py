@@ -9,7 +9,9 @@ vehicle once every vehicle not lost has reported its target at the path's end.
 The life cycle is the one every node shares (runtime/node.py). The router's lockstep
 tick k is the fleet's barrier: done when every vehicle has said READY(k+1); its work
 happens as payloads (on Zenoh's thread) and marks (on this one) arrive. Its real-time
-tick is one turn of the delivery loop: take what came, deliver what is due.
+tick is one turn of the delivery loop: take what came, deliver what is due, through a
+sender thread per vehicle (comms/router_senders.py), so that a put to a dead link never
+holds up the loop.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ from comms.mavlink_udp import UdpEndpoint, resolved
 from comms.messages import ROUTER_ID, STOP, DecodeError, GammaMessage, encode
 from comms.router_fleet import FleetWatch
 from comms.router import RouterCore
+from comms.router_senders import Senders
 from comms.zenoh_bus import RouterLink, Truth
 from runtime.config import LoadedScenario
 from comms.zenoh_auth import credentials_dir, router_auth
@@ -68,6 +71,7 @@ class RouterProcess(Node):
         auth = None if directory is None else router_auth(directory, scn.endpoints.fleet, self.ids)
         self.link = RouterLink(scn.endpoints.fleet, [router_endpoint(scn)], self.ids,
                                truth=distance, auth=auth)
+        self.out = self.link   # where copies go: real time puts a sender per vehicle between
         self.lateness_s: list[float] = []
         self.clock_peers = {i: autopilot_clock_address(scn, i) for i in self.ids}
         # a vehicle's READY counts only from its autopilot's clock socket (UDP has no
@@ -183,6 +187,8 @@ class RouterProcess(Node):
         """Mission time 0 is not known yet (comms/router_fleet.py decides it); until then
         the router's clock counts from its start."""
         self.fleet.t0 = time.monotonic()
+        # every copy out through a sender thread per vehicle (comms/router_senders.py)
+        self.out = self.fleet.link = Senders(self.link.deliver, self.ids)
         if self.core.positions_needed:
             self.core.channel.positions = self.realtime_positions
 
@@ -225,11 +231,13 @@ class RouterProcess(Node):
             for dst, out in channel.release(due, now_us * 1e-6):
                 if dst in self.lost:   # handed to Zenoh all the same: it may come back
                     self.to_lost += 1
-                self.link.deliver(dst, out)
+                self.out.deliver(dst, out)
 
     def finish_realtime(self) -> None:
         """The end's summary: the tick every vehicle not lost reached; with every vehicle
-        lost, the furthest any reached, and the reason ``all_lost``."""
+        lost, the furthest any reached, and the reason ``all_lost``. The senders then send
+        what is queued (the STOPs among it) for a bounded time."""
+        self.close_senders()
         if self.end_summary is None:
             live = [self.core.ready.get(i, 0) for i in self.ids if i not in self.lost]
             last = (min(live) if live else max(self.core.ready.values(), default=0)) - 1
@@ -246,7 +254,7 @@ class RouterProcess(Node):
         """Real time: a STOP (router only) on every vehicle's rx key; the run ends with
         the tick every vehicle not lost has finished (its READY says how far it is)."""
         for i in self.ids:
-            self.link.deliver(i, encode(GammaMessage(ROUTER_ID, 1, t_s, 0.0, STOP, dst=i)))
+            self.out.deliver(i, encode(GammaMessage(ROUTER_ID, 1, t_s, 0.0, STOP, dst=i)))
         last = min((self.core.ready.get(i, 0) for i in self.ids if i not in self.lost),
                    default=0) - 1
         self.end_summary = self.end.summary(self.dt_us, last)
@@ -285,7 +293,12 @@ class RouterProcess(Node):
         tmp.write_text(json.dumps(state))
         os.replace(tmp, Path(self.run_dir) / "progress.json")
 
+    def close_senders(self) -> None:
+        if isinstance(self.out, Senders):
+            self.out.close()
+
     def close(self) -> None:
+        self.close_senders()   # before the link: a sender's put after it would fail
         self.link.close()
         if self.clock is not None:
             self.clock.close()
@@ -302,6 +315,7 @@ class RouterProcess(Node):
     def report(self, loop: dict | None, ended: str) -> None:
         """The ledger's rest to router.jsonl, the counters to raw/router.json."""
         run_dir = Path(self.run_dir)
+        self.close_senders()   # their counts are final only then
         with self.lock:   # lockstep: Zenoh's thread may still be handing in payloads
             self.ledger.write(self.core.channel.take_settled(math.inf))
             self.ledger.close()
@@ -312,6 +326,7 @@ class RouterProcess(Node):
                      # the ledger's "delivered" = handed to Zenoh; these went to a vehicle
                      # the router had declared lost (most are never received)
                      delivered_while_lost=self.to_lost,
+                     **(self.out.stats() if isinstance(self.out, Senders) else {}),
                      clock_rejected=dict(self.clock_rejected), **self.fleet.stats(),
                      clock=self.clock.stats() if self.clock is not None else {},
                      loop_cpu_s=(loop or {}).get("loop_cpu_s"), end=self.end_summary,

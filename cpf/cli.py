@@ -228,11 +228,11 @@ def add_sweep_parser(sub) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()   # loads the node modules
+    args = parser.parse_args(argv)   # writes nothing, starts nothing: still quiet
     if _EARLY["installed"]:   # the commands' own handling from here on
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         _EARLY["installed"] = False
-    args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2

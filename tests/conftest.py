@@ -96,6 +96,7 @@ FILES = {
     "test_mission_service.py": UNIT,      # the mission as ArduPilot serves it, in process
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
+    "test_router_senders.py": UNIT,       # the router's sender threads, fake links
     "test_station_keeping.py": UNIT,
     "test_surge_model.py": UNIT,          # the observer without a water-speed sensor
     "test_identify_surge.py": UNIT,       # tools/identify_surge.py on synthetic tlogs
@@ -186,7 +187,7 @@ NOT_UNIT_FIXTURES = {
     "bound_star",       # test_identity.py: the same, every client bound to its Zenoh id
 }
 # On the wall clock: whole files, and tests of files otherwise not.
-REALTIME_FILES = {"test_under_load.py", "test_ardupilot_profile.py", "test_mavproxy.py", "test_mavsdk.py",
+REALTIME_FILES = {"test_under_load.py", "test_router_senders.py", "test_ardupilot_profile.py", "test_mavproxy.py", "test_mavsdk.py",
                   "test_vehicle_gcs.py", "test_rejoin.py", "test_mavproxy_bridge.py",
                   "test_netns_fleet.py"}
 REALTIME_TESTS = {

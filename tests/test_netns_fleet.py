@@ -136,6 +136,8 @@ def test_a_boat_whose_link_is_cut_is_lost_and_rejoins_while_the_router_serves_th
     events = [(e["vehicle"], e["event"]) for e in router["lost_vehicles"]]
     assert events == [(2, "lost"), (2, "rejoined")], (router["lost_vehicles"], outputs["router"])
     assert router["ended"] == "completed"
+    # every copy went out through the senders (comms/router_senders.py), none lost there
+    assert router["sender_errors"] == {} and router["sender_unsent"] == {}, router
     assert router["end"]["reason"] == "duration" and router["end"]["t_s"] == DURATION_S
     assert router_ran_s is not None and router_ran_s >= DURATION_S, router_ran_s
     t_lost, t_rejoined = (e["t_s"] for e in router["lost_vehicles"])

@@ -67,3 +67,33 @@ def _in_interpreter_start_up(text: str) -> bool:
     project = ("/cpf/", "/runtime/", "/sil/", "/comms/", "/autopilot/")
     return "Fatal Python error: init_import_site" in text and \
         not any(p in text for p in project)
+
+
+# A stop while the command line is parsed (seen once under load: a KeyboardInterrupt out of
+# argparse's regular expressions): the signal is sent from inside parse_args itself, so
+# the instant is hit every time, not by chance.
+_STOP_IN_PARSE = """
+import argparse, os, signal, sys
+import cpf.cli
+parse = argparse.ArgumentParser.parse_args
+def parse_after_a_stop(self, *args, **kwargs):
+    if self.prog == "cpf":   # the top parser, not a subcommand's
+        os.kill(os.getpid(), signal.{name})
+    return parse(self, *args, **kwargs)
+argparse.ArgumentParser.parse_args = parse_after_a_stop
+sys.argv = ["cpf", "autopilot", "--scenario", sys.argv[1], "--vehicle", "1",
+            "--run-dir", sys.argv[2]]
+sys.exit(cpf.cli.console())
+"""
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_stop_while_the_command_line_is_parsed_ends_quietly(tmp_path, signum):
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-c", _STOP_IN_PARSE.format(name=signum.name),
+                           str(SCENARIO), str(run_dir)], cwd=ROOT, capture_output=True,
+                          timeout=60)
+    text = proc.stderr.decode(errors="replace")
+    assert "Traceback" not in text, text
+    assert proc.returncode == 128 + signum, (proc.returncode, text)
+    assert not run_dir.exists()

@@ -128,6 +128,10 @@ class ArdupilotCfg(Section):
     bring_up_timeout_s: Annotated[float, Field(gt=0, le=600)] = 120.0
     face_arm_after_s: Annotated[float, Field(ge=0, le=600)] = 25.0
     face_guided_after_s: Annotated[float, Field(ge=0, le=600)] = 45.0
+    # the face's speed loop in GUIDED (sil/vehicle/faces/ardupilot.py): "water" holds the
+    # surge through the water (our plant's inner loop); "ground" holds the speed over
+    # ground along the heading, as Rover's loop does (docs/stock-boats.md)
+    face_speed_loop: Literal["water", "ground"] = "water"
     # the mode each boat is put in at the end of a run (path end or duration), the operator
     # told: HOLD (stops and stays armed), LOITER, RTL or SMART_RTL (where the firmware has
     # them: refused, HOLD), or "GUIDED": left as it is (Rover stops 3 s after the last target)

@@ -97,6 +97,7 @@ FILES = {
     "test_parameter_declaration.py": UNIT, "test_profiles.py": UNIT,
     "test_link_failures.py": UNIT,
     "test_router_senders.py": UNIT,       # the router's sender threads, fake links
+    "test_ground_speed_loop.py": UNIT,    # the SIL ArduPilot face's speed loop, in process
     "test_station_keeping.py": UNIT,
     "test_surge_model.py": UNIT,          # the observer without a water-speed sensor
     "test_identify_surge.py": UNIT,       # tools/identify_surge.py on synthetic tlogs

@@ -41,6 +41,16 @@ def wait_for(pred, timeout_s=5.0):
     return pred()
 
 
+def stuck_senders(first: bytes, capacity: int = 512):
+    """Senders for vehicles 1 and 2 whose thread for 2 is inside a put (of ``first``)
+    that blocks until ``link.release`` is set."""
+    link = FakeLink(stuck={2})
+    senders = Senders(link.deliver, [1, 2], capacity=capacity)
+    senders.deliver(2, first)
+    assert link.entered.wait(5.0)
+    return link, senders
+
+
 def test_every_copy_reaches_its_vehicle_in_the_order_it_was_handed_over():
     link = FakeLink()
     senders = Senders(link.deliver, [1, 2, 3])
@@ -55,11 +65,8 @@ def test_every_copy_reaches_its_vehicle_in_the_order_it_was_handed_over():
 
 
 def test_a_put_that_blocks_holds_up_only_its_own_vehicle():
-    link = FakeLink(stuck={2})
-    senders = Senders(link.deliver, [1, 2])
+    link, senders = stuck_senders(b"to the dead link")
     try:
-        senders.deliver(2, b"to the dead link")
-        assert link.entered.wait(5.0)
         t0 = time.monotonic()
         for n in range(50):
             senders.deliver(1, b"%d" % n)
@@ -76,26 +83,20 @@ def test_a_put_that_blocks_holds_up_only_its_own_vehicle():
 
 
 def test_a_full_queue_drops_its_oldest_copies_and_counts_them():
-    link = FakeLink(stuck={1})
-    senders = Senders(link.deliver, [1], capacity=4)
-    senders.deliver(1, b"first")          # taken by the thread, which then blocks
-    assert link.entered.wait(5.0)
+    link, senders = stuck_senders(b"first", capacity=4)   # its thread blocks on "first"
     for n in range(10):
-        senders.deliver(1, b"%d" % n)
-    assert senders.dropped[1] == 6 and senders.most_queued == 4
+        senders.deliver(2, b"%d" % n)
+    assert senders.dropped[2] == 6 and senders.most_queued == 4
     link.release.set()
     assert wait_for(senders.idle)
-    assert link.got[1] == [b"first", b"6", b"7", b"8", b"9"]   # gamma is a state: the newest
+    assert link.got[2] == [b"first", b"6", b"7", b"8", b"9"]   # gamma is a state: the newest
     senders.close()
-    assert senders.stats()["sender_dropped"] == {"1": 6}
+    assert senders.stats()["sender_dropped"] == {"2": 6}
 
 
 def test_close_gives_up_on_a_blocked_put_within_its_wait_and_counts_what_is_left():
-    link = FakeLink(stuck={2})
-    senders = Senders(link.deliver, [1, 2])
+    link, senders = stuck_senders(b"blocked")
     try:
-        senders.deliver(2, b"blocked")
-        assert link.entered.wait(5.0)
         senders.deliver(2, b"waiting 1")
         senders.deliver(2, b"waiting 2")
         senders.deliver(1, b"fine")

@@ -16,7 +16,9 @@ our plant's speed loop made to hold the speed over ground along the heading, as
 ArduPilot Rover's does (an ideal one: its water-speed target is u_d - h'v_c with the
 true current), by wrapping ``VehicleStep.references`` in this process only; the table
 then also gives the error of the current across the heading, what such a boat's
-commands need (docs/observers.md, assumption 1).
+commands need (docs/observers.md, assumption 1). In real time the SIL ArduPilot face
+has that loop itself (``--set ardupilot.face_speed_loop=ground``): measure its runs with
+``--runs``.
 
 Columns, per run (mean over the vehicles):
 - current error: ||v_hat_c - v_c||, "final" as metrics.json has it (the mean over the

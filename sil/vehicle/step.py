@@ -65,7 +65,7 @@ class VehicleStep:
         plant = self.plant
         sample = plant.measurement() if self.fc.holds_position else None
         u, r, motors = self.fc.references(sample, plant.v_hat)
-        u, r = self.face.references(u, r)
+        u, r = self.face.references(u, r, plant, self.fc)
         return Setpoint(self.plant.t_us, u, r), motors
 
     def control_tick(self, sp: Setpoint) -> Measurement:

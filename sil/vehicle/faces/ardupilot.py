@@ -15,10 +15,13 @@ ArduPilot profile is exercised end to end on real processes:
   capped at WP_SPEED) and a turn rate; its time stamp is not checked (Rover does not);
   no new target for 3 s (fixed in Rover): "target not received last 3secs,
   stopping" and the boat stops, still in GUIDED, until targets come again;
-- the companion-heartbeat and setpoint failsafes of our own profile are off.
+- the companion-heartbeat and setpoint failsafes of our own profile are off;
+- its speed loop holds the surge through the water, or (``face_speed_loop = "ground"``)
+  the speed over ground along the heading, as Rover's does.
 """
 from __future__ import annotations
 
+import math
 import time
 
 from runtime.signals import Setpoint
@@ -41,6 +44,7 @@ class ArdupilotFace:
         self.last_target_s: float | None = None   # sim time of the last accepted target
         self.stopped = False
         self._last_stamp_us = -1
+        self.ground_loop = cfg.face_speed_loop == "ground"
 
     def arm_refusal(self) -> str | None:
         return ARM_REFUSED if self.boot_s() < self.cfg.face_arm_after_s else None
@@ -69,9 +73,19 @@ class ArdupilotFace:
         self.last_target_s = now_s
         self.stopped = False
 
-    def references(self, u: float, r: float) -> tuple[float, float]:
-        """Rover's GUIDED without targets: stop, and stay in GUIDED."""
-        return (0.0, 0.0) if self.stopped else (u, r)
+    def references(self, u: float, r: float, plant=None, fc=None) -> tuple[float, float]:
+        """The inner loop's (u_ref, r_ref): Rover's GUIDED without targets stops, and stays
+        in GUIDED. With ``face_speed_loop = "ground"`` a GUIDED speed is one over ground
+        along the heading, as Rover's speed loop holds it (``get_forward_speed``: the
+        EKF's ground velocity on the heading, h'v_g = u + h'v_c, sway being across h):
+        the surge through the water asked for is u_d - h'v_c, with the plant's true
+        current v_c (an ideal EKF), h = (cos psi, sin psi) in the NED frame."""
+        if self.stopped:
+            return 0.0, 0.0
+        if self.ground_loop and fc is not None and fc.state.mode.name == "GUIDED":
+            psi, (c_n, c_e) = plant.state[2], plant.current
+            return u - (math.cos(psi) * c_n + math.sin(psi) * c_e), r
+        return u, r
 
     def check(self, fc, now_s: float) -> str | None:
         """Rover's 3 s target timeout (our failsafes are off on this face): its text once."""

@@ -235,9 +235,7 @@ class RouterProcess(Node):
 
     def finish_realtime(self) -> None:
         """The end's summary: the tick every vehicle not lost reached; with every vehicle
-        lost, the furthest any reached, and the reason ``all_lost``. The senders then send
-        what is queued (the STOPs among it) for a bounded time."""
-        self.close_senders()
+        lost, the furthest any reached, and the reason ``all_lost``."""
         if self.end_summary is None:
             live = [self.core.ready.get(i, 0) for i in self.ids if i not in self.lost]
             last = (min(live) if live else max(self.core.ready.values(), default=0)) - 1
@@ -294,6 +292,8 @@ class RouterProcess(Node):
         os.replace(tmp, Path(self.run_dir) / "progress.json")
 
     def close_senders(self) -> None:
+        """Real time: the senders send what is queued (the STOPs among it) for a bounded
+        time, then stop (idempotent)."""
         if isinstance(self.out, Senders):
             self.out.close()
 

@@ -40,7 +40,11 @@ class Senders:
         self._put = put
         self.capacity = capacity
         self._queues = {i: deque() for i in vehicle_ids}
-        self._cond = threading.Condition()
+        # one lock; each thread waits on its own condition (a copy wakes only its sender),
+        # ``close`` on ``_drained`` (told after every put)
+        self._lock = threading.Lock()
+        self._wake = {i: threading.Condition(self._lock) for i in self._queues}
+        self._drained = threading.Condition(self._lock)
         self._closing = False
         self._busy: set[int] = set()   # vehicles whose thread is inside a put
         self.dropped: Counter[int] = Counter()   # oldest copies dropped from a full queue
@@ -59,7 +63,7 @@ class Senders:
         if q is None:
             raise KeyError(f"vehicle {dst!r} is not in this router's fleet "
                            f"{tuple(self._queues)}")
-        with self._cond:
+        with self._lock:
             if self._closing:
                 raise RuntimeError(f"deliver to vehicle {dst}: the senders are closed")
             if len(q) >= self.capacity:
@@ -67,14 +71,14 @@ class Senders:
                 self.dropped[dst] += 1
             q.append(payload)
             self.most_queued = max(self.most_queued, len(q))
-            self._cond.notify_all()
+            self._wake[dst].notify()
 
     def _run(self, dst: int) -> None:
-        q = self._queues[dst]
+        q, wake = self._queues[dst], self._wake[dst]
         while True:
-            with self._cond:
+            with self._lock:
                 while not q and not self._closing:
-                    self._cond.wait()
+                    wake.wait()
                 if not q:   # closing, and nothing left for this vehicle
                     return
                 payload = q.popleft()
@@ -84,13 +88,13 @@ class Senders:
             except Exception:  # noqa: BLE001 - counted; the other vehicles go on
                 self.errors[dst] += 1
             finally:
-                with self._cond:
+                with self._lock:
                     self._busy.discard(dst)
-                    self._cond.notify_all()
+                    self._drained.notify_all()
 
     def idle(self) -> bool:
         """Nothing queued, no put under way."""
-        with self._cond:
+        with self._lock:
             return not self._busy and not any(self._queues.values())
 
     def close(self, wait_s: float = CLOSE_WAIT_S) -> None:
@@ -98,20 +102,22 @@ class Senders:
         put still under way then) is counted in ``unsent`` and dropped. Idempotent. Close
         the link after this."""
         deadline = time.monotonic() + wait_s
-        with self._cond:
+        with self._lock:
             if self._closing:
                 return
             self._closing = True
-            self._cond.notify_all()
+            for wake in self._wake.values():
+                wake.notify()
             while (self._busy or any(self._queues.values())) and \
                     (left := deadline - time.monotonic()) > 0:
-                self._cond.wait(left)
+                self._drained.wait(left)
             for i, q in self._queues.items():
                 left_over = len(q) + (i in self._busy)   # a put still under way counts
                 if left_over:
                     self.unsent[i] += left_over
                 q.clear()
-            self._cond.notify_all()
+            for wake in self._wake.values():   # a thread waiting for work now returns
+                wake.notify()
 
     def stats(self) -> dict:
         """For raw/router.json: per vehicle id (as a string), what never reached Zenoh."""

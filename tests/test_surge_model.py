@@ -313,6 +313,12 @@ def test_the_table_tool_measures_and_groups_seeds():
     r = run_inprocess(MAIN, ["run.duration_s=60", "observer.surge_input=model"])
     assert abs(r["path_speed_error"]) < 0.05 and r["broadcasts_total"] > 0
     assert r["current_error_final_mps"] < 0.1 and r["sim_time_s"] == 60.0
+    from tools.surge_observer_table import ground_speed_loop
+    from sil.vehicle.faces.sil import SilFace
+    with ground_speed_loop():   # Rover's loop takes the along-heading current off itself:
+        rover = run_inprocess(MAIN, ["run.duration_s=60", "observer.surge_input=model"])
+    assert rover["current_error_final_mps"] > 0.15   # ... and the model then misses it
+    assert SilFace.passive   # put back
     rows = [("ours", dict(r, water_speed="model", seed=s)) for s in (1, 2)]
     rows[1][1]["broadcasts_total"] = r["broadcasts_total"] + 2
     text = fmt(rows).splitlines()

@@ -30,6 +30,7 @@ Columns, per run (mean over the vehicles):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -56,20 +57,26 @@ def straight(centre, gamma: np.ndarray) -> np.ndarray:
     return out
 
 
-def ground_speed_loop() -> None:
-    """Our plant's speed target made a ground-speed one along the heading (this process)."""
-    import math
-
+@contextlib.contextmanager
+def ground_speed_loop():
+    """Within: our plant's speed target made a ground-speed one along the heading (this
+    process; put back on leaving)."""
     import sil.vehicle.step as vehicle_step
     from runtime.signals import Setpoint
-    water_loop = vehicle_step.VehicleStep.references
+    from sil.vehicle.faces.ardupilot import water_speed_for   # the face's "ground" loop
+    from sil.vehicle.faces.sil import SilFace
+    water_loop, passive = vehicle_step.VehicleStep.references, SilFace.passive
 
     def references(self):
         sp, motors = water_loop(self)
-        psi, (cn, ce) = self.plant.state[2], self.plant.current
-        return Setpoint(sp.t_us, sp.surge_mps - (math.cos(psi) * cn + math.sin(psi) * ce),
-                        sp.yaw_rate_rps), motors
+        return Setpoint(sp.t_us, water_speed_for(sp.surge_mps, self.plant.state[2],
+                                                 self.plant.current), sp.yaw_rate_rps), motors
     vehicle_step.VehicleStep.references = references
+    SilFace.passive = False   # a passive face's control tick leaves references out
+    try:
+        yield
+    finally:
+        vehicle_step.VehicleStep.references, SilFace.passive = water_loop, passive
 
 
 def measure(scenario, rows: np.ndarray, metrics: dict) -> dict:
@@ -187,7 +194,6 @@ def main(argv=None) -> int:
     if args.ground_speed_loop:
         if not args.inprocess or args.runs:
             ap.error("--ground-speed-loop is for --inprocess runs only")
-        ground_speed_loop()
     rows: list[tuple[str, dict]] = []
     for spec in args.runs:
         label, sep, path = spec.partition("=")
@@ -201,10 +207,12 @@ def main(argv=None) -> int:
             for surge in ("measured", "model"):
                 for seed in seeds:
                     t0 = time.perf_counter()
-                    r = run_inprocess(args.scenario, [
-                        f"run.seed={seed}", f"run.duration_s={args.duration}",
-                        f"environment.current_mps=[{current[0]},{current[1]}]",
-                        f"observer.surge_input={surge}"])
+                    with ground_speed_loop() if args.ground_speed_loop \
+                            else contextlib.nullcontext():
+                        r = run_inprocess(args.scenario, [
+                            f"run.seed={seed}", f"run.duration_s={args.duration}",
+                            f"environment.current_mps=[{current[0]},{current[1]}]",
+                            f"observer.surge_input={surge}"])
                     r["water_speed"] = surge
                     rows.append(("our plant" + (", ground-speed loop" if args.ground_speed_loop
                                                 else "") + ", in process", r))

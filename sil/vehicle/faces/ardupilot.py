@@ -32,6 +32,14 @@ GUIDED_TIMEOUT_S = 3.0
 TIMEOUT_TEXT = "target not received last 3secs, stopping"
 
 
+def water_speed_for(u_ground: float, psi: float, current: tuple[float, float]) -> float:
+    """The surge through the water [m/s] that makes the speed over ground along the heading
+    ``u_ground``, as Rover's speed loop holds it (``get_forward_speed``: the EKF's ground
+    velocity on the heading, h'v_g = u + h'v_c, sway being across h): u_ground - h'v_c,
+    with h = (cos psi, sin psi) and the current (North, East) [m/s] in the NED frame."""
+    return u_ground - (math.cos(psi) * current[0] + math.sin(psi) * current[1])
+
+
 class ArdupilotFace:
     codec_stock = True           # HEARTBEAT says MAV_AUTOPILOT_ARDUPILOTMEGA
     companion_rates = {"HEARTBEAT": 1.0}   # Rover streams its HEARTBEAT from boot
@@ -73,18 +81,15 @@ class ArdupilotFace:
         self.last_target_s = now_s
         self.stopped = False
 
-    def references(self, u: float, r: float, plant=None, fc=None) -> tuple[float, float]:
+    def references(self, u: float, r: float, plant, fc) -> tuple[float, float]:
         """The inner loop's (u_ref, r_ref): Rover's GUIDED without targets stops, and stays
         in GUIDED. With ``face_speed_loop = "ground"`` a GUIDED speed is one over ground
-        along the heading, as Rover's speed loop holds it (``get_forward_speed``: the
-        EKF's ground velocity on the heading, h'v_g = u + h'v_c, sway being across h):
-        the surge through the water asked for is u_d - h'v_c, with the plant's true
-        current v_c (an ideal EKF), h = (cos psi, sin psi) in the NED frame."""
+        along the heading (``water_speed_for``), with the plant's true heading and current
+        (an ideal EKF)."""
         if self.stopped:
             return 0.0, 0.0
-        if self.ground_loop and fc is not None and fc.state.mode.name == "GUIDED":
-            psi, (c_n, c_e) = plant.state[2], plant.current
-            return u - (math.cos(psi) * c_n + math.sin(psi) * c_e), r
+        if self.ground_loop and fc.state.mode.name == "GUIDED":
+            return water_speed_for(u, plant.state[2], plant.current), r
         return u, r
 
     def check(self, fc, now_s: float) -> str | None:

@@ -43,7 +43,7 @@ class SilFace:
     def on_target(self, now_s: float) -> None:
         pass
 
-    def references(self, u: float, r: float, plant=None, fc=None) -> tuple[float, float]:
+    def references(self, u: float, r: float, plant, fc) -> tuple[float, float]:
         return u, r
 
     def check(self, fc, now_s: float) -> str | None:

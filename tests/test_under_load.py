@@ -50,3 +50,46 @@ def test_no_command_or_hostile_counts_are_refused():
                  ["--timeout", "nan", "--", "true"], ["--timeout", "0", "--", "true"]):
         done = subprocess.run([*TOOL, *argv], capture_output=True, text=True, timeout=60)
         assert done.returncode == 2 and "error" in done.stderr, (argv, done.stderr)
+
+
+def test_a_stopped_tool_stops_its_command_and_its_busy_processes():
+    """SIGTERM to the tool (a CI job cancelled, say): the command and every busy process
+    end with it, exit 143; none is left spinning."""
+    before = _spinners()
+    tool = subprocess.Popen([*TOOL, "--busy", "2", "--", sys.executable, "-c",
+                             "import time; time.sleep(60)"], stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 20.0
+        while _spinners() < before + 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _spinners() >= before + 2
+        tool.terminate()
+        assert tool.wait(timeout=30) == 143
+    finally:
+        if tool.poll() is None:
+            tool.kill()
+    deadline = time.monotonic() + 10.0
+    while _spinners() > before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _spinners() <= before
+    out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert "time.sleep(60)" not in out   # the command is gone too
+
+
+def test_busy_processes_end_with_a_tool_that_is_killed():
+    before = _spinners()
+    tool = subprocess.Popen([*TOOL, "--busy", "2", "--", sys.executable, "-c",
+                             "import time; time.sleep(3)"])
+    try:
+        deadline = time.monotonic() + 20.0
+        while _spinners() < before + 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        tool.kill()   # no clean-up of its own: the kernel's parent-death signal ends them
+        tool.wait(timeout=30)
+    finally:
+        if tool.poll() is None:
+            tool.kill()
+    deadline = time.monotonic() + 10.0
+    while _spinners() > before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _spinners() <= before

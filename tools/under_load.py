@@ -8,7 +8,9 @@ that answers after a deadline) hides on an idle machine and shows on a loaded on
 Each busy process spins in a loop at the command's own priority, so the command's
 processes compete for every core as they would beside a sweep or a build. The busy
 processes are started before the command and stopped when it ends, however it ends
-(its exit status is this tool's; 124 if it ran past --timeout, which stops it).
+(its exit status is this tool's; 124 if it ran past --timeout, which stops it). A
+SIGTERM to this tool stops the command and the busy processes (exit 143); a busy
+process whose tool is gone (SIGKILL) ends with it.
 """
 from __future__ import annotations
 
@@ -18,12 +20,20 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from runtime.process import Stopped, die_with_parent  # noqa: E402
 
 STOP_GRACE_S = 10.0   # the command's own clean-up after a SIGTERM, before SIGKILL
 
 
 def _spin() -> None:   # a busy process: no I/O, no memory, just the core
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # a Ctrl-C is the command's to handle
+    try:
+        die_with_parent()   # SIGTERM from the kernel when the tool goes, however it goes
+    except Stopped:
+        return
     x = 0
     while True:
         x = (x * 1103515245 + 12345) & 0x7FFFFFFF
@@ -50,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     busy = [ctx.Process(target=_spin, daemon=True) for _ in range(args.busy)]
     for p in busy:
         p.start()
+    proc = None
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)   # so that the finally below runs
     try:
         proc = subprocess.Popen(command)
         try:
@@ -57,24 +69,33 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             print(f"under_load: {command[0]} ran past {args.timeout:g} s; stopping it",
                   file=sys.stderr)
-            proc.terminate()
-            try:
-                proc.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
             return 124
         except KeyboardInterrupt:   # the command got the Ctrl-C too: let it finish
             try:
                 return proc.wait(timeout=STOP_GRACE_S)
             except subprocess.TimeoutExpired:
-                proc.kill()
                 return 130
     finally:
+        if proc is not None and proc.poll() is None:   # past its time, or we were stopped
+            _stop(proc)
         for p in busy:
             p.kill()
         for p in busy:
             p.join(timeout=5.0)
+
+
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM, STOP_GRACE_S for the command's own clean-up, then SIGKILL."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=STOP_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 if __name__ == "__main__":

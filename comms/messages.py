@@ -105,8 +105,11 @@ def decode(payload: bytes) -> GammaMessage:
         raise DecodeError("malformed", f"kind {kind}")
     if not (math.isfinite(t_send) and math.isfinite(gamma)):
         raise DecodeError("non_finite")
-    if t_send < 0.0 or (not 0.0 <= gamma <= MAX_EPOCH_S if kind in (CLOCK, READY)
-                        else abs(gamma) > MAX_ABS_GAMMA):
+    # t_send: sim time, or a CLOCK's UNIX time; beyond MAX_EPOCH_S it is garbage (and
+    # round(t_send * 1e6) downstream would overflow near the float's top)
+    bad_gamma = not 0.0 <= gamma <= MAX_EPOCH_S if kind in (CLOCK, READY) \
+        else abs(gamma) > MAX_ABS_GAMMA
+    if not 0.0 <= t_send <= MAX_EPOCH_S or bad_gamma:
         raise DecodeError("out_of_range", f"gamma={gamma}, t_send={t_send}")
     return GammaMessage(sender, seq, t_send, gamma, kind, ack_sender, ack_seq, dst)
 

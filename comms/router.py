@@ -146,9 +146,11 @@ class RouterCore:
     def _stamp_in_window(self, vehicle_id: int, t_send_us: int) -> bool:
         """Lockstep: a vehicle's message of tick k is stamped t_(k+1), and the router has had
         its READY(k - lookahead) at least and READY(k) at most (k >= 0), so an honest stamp
-        lies in [t_(max(ready, 0) + 1), t_(ready + 1 + lookahead)]. One outside (a forgery or a bug) is refused and
-        counted: an older one would ask for true positions long gone, a newer one would wait
-        here for ever."""
+        lies in [t_(max(ready, 0) + 1), t_(max(ready, 0) + 1 + lookahead)]; the upper bound
+        taken is t_(ready + 2 + lookahead), the same before the first READY (ready = -1)
+        and a tick of slack after it. One outside (a forgery or a bug) is refused and
+        counted: an older one would ask for true positions long gone, a newer one would
+        wait here for ever."""
         ready = self.ready.get(vehicle_id, -1)
         if t_send_us < (max(ready, 0) + 1) * self.dt_us:
             self.rejected["stale_stamp"] += 1

@@ -7,6 +7,7 @@ from __future__ import annotations
 import struct
 import time
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
@@ -181,6 +182,21 @@ def test_router_with_true_positions_refuses_stamps_outside_the_lockstep_window(i
                 router.on_ready(i, tick, router.received[i])
     assert sum(router.received.values()) == sent
     assert sum(router.rejected.values()) + len(router.deferred) + _submitted_messages(router) == sent
+
+
+@pytest.mark.parametrize("medium", ["links", "acoustic"])
+def test_a_stamp_near_the_top_of_the_float_is_refused_and_the_router_goes_on(medium):
+    """A t_send of 1.7e308 (round(t * 1e6) overflows) is refused at decode, counted, and
+    the next message goes through; before, the router's loop died of an OverflowError."""
+    loaded = ACOUSTIC if medium == "acoustic" else LOADED
+    router = RouterCore(channel_from_scenario(loaded.scenario), (1, 2, 3), 100_000)
+    for i in (1, 2, 3):
+        router.on_payload(i, encode(GammaMessage(i, 0, 0.0, 0.0, READY)))   # the fences
+    router.on_payload(1, encode(GammaMessage(1, 1, 1.7e308, 0.0, STATE)))
+    assert router.rejected == {"out_of_range": 1}
+    router.on_payload(1, encode(GammaMessage(1, 2, 0.1, 0.0, STATE)))   # tick 0's stamp
+    assert router.rejected == {"out_of_range": 1}
+    assert _submitted_messages(router) == 1
 
 
 def _submitted_messages(router) -> int:

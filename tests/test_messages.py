@@ -4,8 +4,8 @@ import struct
 
 import pytest
 
-from comms.messages import (ACK, MAGIC, MAX_ABS_GAMMA, SCHEMA_VERSION, STATE, WIRE_SIZE,
-                            DecodeError, GammaMessage, InboxFilter, decode, encode)
+from comms.messages import (ACK, MAGIC, MAX_ABS_GAMMA, MAX_EPOCH_S, SCHEMA_VERSION, STATE,
+                            WIRE_SIZE, DecodeError, GammaMessage, InboxFilter, decode, encode)
 
 FMT = struct.Struct("<BBBBHHHHIIdd")
 
@@ -54,6 +54,8 @@ def test_encode_is_little_endian_with_magic_first():
     (raw(gamma=MAX_ABS_GAMMA * 1.0000001), "out_of_range"),
     (raw(gamma=-2e7), "out_of_range"),
     (raw(t_send=-1e-9), "out_of_range"),
+    (raw(t_send=MAX_EPOCH_S * 1.0000001), "out_of_range"),   # year 2286 and beyond
+    (raw(t_send=1.7e308), "out_of_range"),                   # round(t * 1e6) would overflow
 ])
 def test_decode_errors_have_reasons(payload, reason):
     with pytest.raises(DecodeError) as exc:

@@ -68,10 +68,11 @@ def link_rng(scn, src: int, dst: int) -> np.random.Generator:
 
 def acoustic_settings(cfg, vehicle_ids) -> AcousticSettings:
     """``[channel.acoustic]`` (runtime/config_acoustic.py) as the medium's settings."""
-    return AcousticSettings(cfg.profile(), cfg.mac, tuple(cfg.order) or tuple(sorted(vehicle_ids)),
-                            cfg.slot_s, cfg.guard_s, cfg.encoding, cfg.capture, cfg.spreading_k,
-                            cfg.shipping, cfg.wind_mps, cfg.sound_speed_mps,
-                            cfg.capture_threshold_db)
+    return AcousticSettings(
+        modem=cfg.profile(), mac=cfg.mac, order=tuple(cfg.order) or tuple(sorted(vehicle_ids)),
+        slot_s=cfg.slot_s, guard_s=cfg.guard_s, encoding=cfg.encoding, capture=cfg.capture,
+        spreading_k=cfg.spreading_k, shipping=cfg.shipping, wind_mps=cfg.wind_mps,
+        sound_speed_mps=cfg.sound_speed_mps, capture_threshold_db=cfg.capture_threshold_db)
 
 
 def channel_from_scenario(scn, positions=None) -> Channel:
@@ -86,8 +87,6 @@ def channel_from_scenario(scn, positions=None) -> Channel:
     links = {}
     for src, dsts in recipients.items():
         for dst in dsts:
-            rng = np.random.default_rng(np.random.SeedSequence(
-                [scn.run.seed, STREAM_CHANNEL, src, dst]))
             links[(src, dst)] = link_from(effective_link(scn.channel, overrides.get((src, dst))),
-                                          rng)
+                                          link_rng(scn, src, dst))
     return Channel(recipients, links, positions)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -160,6 +161,37 @@ def test_hostile_inputs_are_refused_by_name(tmp_path, capsys):
     write_tlog(short, levels=(1.0,), stair_s=3.0)
     assert main([str(short)]) == 2
     assert "at least 5 s" in capsys.readouterr().err
+
+
+def _records(system, t_us, yaw=0.3, vx=1.0, command=1.0) -> bytes:
+    """tlog records (8-byte big-endian UNIX us, then the packet) of one command and one
+    response at ``t_us`` after EPOCH_US."""
+    comp = mav.MAVLink(None, srcSystem=system, srcComponent=191)
+    boat = mav.MAVLink(None, srcSystem=system, srcComponent=1)
+    stamp = struct.pack(">Q", EPOCH_US + t_us)
+    return b"".join(stamp + m for m in (
+        comp.set_position_target_local_ned_encode(0, system, 1, mav.MAV_FRAME_BODY_NED, 1511,
+                                                  0, 0, 0, command, 0, 0, 0, 0, 0, 0, 0).pack(comp),
+        boat.attitude_encode(0, 0, 0, yaw, 0, 0, 0).pack(boat),
+        boat.local_position_ned_encode(0, 0, 0, 0, vx, 0, 0).pack(boat)))
+
+
+def test_hostile_samples_and_stamps_in_a_tlog(tmp_path, capsys):
+    """Non-finite headings and speeds are skipped (as non-finite commands are): the fit is
+    the clean tlog's. A record stamped 12.7 days on is refused by name, not a grid that
+    takes memory without bound."""
+    clean = write_tlog(tmp_path / "clean.tlog").read_bytes()
+    assert main([str(tmp_path / "clean.tlog"), "--json", str(tmp_path / "clean.json")]) == 0
+    end_us = 12 * 8_000_000
+    nan = tmp_path / "nan.tlog"
+    nan.write_bytes(clean + _records(1, end_us, yaw=math.nan) + _records(1, end_us + 50_000, vx=math.inf))
+    assert main([str(nan), "--json", str(tmp_path / "nan.json")]) == 0, capsys.readouterr().err
+    fits = [json.loads((tmp_path / f"{n}.json").read_text()) for n in ("clean", "nan")]
+    assert fits[0] == fits[1]
+    future = tmp_path / "future.tlog"
+    future.write_bytes(clean + _records(1, 2**40))
+    assert main([str(future)]) == 2
+    assert "over 86400 s" in capsys.readouterr().err
 
 
 def test_plant_mode_refuses_a_bad_scenario_or_vehicle(tmp_path, capsys):

@@ -28,6 +28,7 @@ WANTED = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED", "ATTI
 RESPONSES = ("heading", "groundspeed", "airspeed")
 MAX_GAP_S = 1.0                   # a stream silent this long cuts the data into segments
 MIN_SEGMENT_S = 5.0
+MAX_SPAN_S = 86400.0              # commands and responses over more than a day: a stamp far off
 
 
 @dataclass
@@ -86,20 +87,24 @@ def read_tlog(path: Path, system: int | None, response: str = "heading") -> Seri
     for t, src, kind, msg in states:
         if src != system:
             continue
-        if kind == "ATTITUDE":
-            yaw = float(msg.yaw)
+        if kind == "ATTITUDE":   # a non-finite heading is none: no response until the next
+            yaw = float(msg.yaw) if math.isfinite(msg.yaw) else None
         elif kind == "PARAM_VALUE":
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
             if name == "WP_SPEED":
                 out.wp_speed = float(msg.param_value)
         elif kind == "LOCAL_POSITION_NED" and response == "heading" and yaw is not None:
-            out.resp_t.append(t)
-            out.resp_y.append(math.cos(yaw) * msg.vx + math.sin(yaw) * msg.vy)
-            out.resp_psi.append(yaw)
+            y = math.cos(yaw) * msg.vx + math.sin(yaw) * msg.vy
+            if math.isfinite(y):   # as the commands: a non-finite sample is skipped
+                out.resp_t.append(t)
+                out.resp_y.append(y)
+                out.resp_psi.append(yaw)
         elif kind == "VFR_HUD" and response != "heading":
-            out.resp_t.append(t)
-            out.resp_y.append(float(msg.groundspeed if response == "groundspeed" else msg.airspeed))
-            out.resp_psi.append(math.nan if yaw is None else yaw)
+            y = float(msg.groundspeed if response == "groundspeed" else msg.airspeed)
+            if math.isfinite(y):
+                out.resp_t.append(t)
+                out.resp_y.append(y)
+                out.resp_psi.append(math.nan if yaw is None else yaw)
     if not out.cmd_t:
         raise ValueError(f"{path}: no SET_POSITION_TARGET_LOCAL_NED speed command to vehicle {system}")
     if not out.resp_t:
@@ -133,6 +138,9 @@ def segments(series: Series, dt: float) -> list[tuple[np.ndarray, np.ndarray, np
     t0, t1 = max(ct[0], rt[0]), min(ct[-1], rt[-1])
     if t1 - t0 < MIN_SEGMENT_S:
         return []
+    if t1 - t0 > MAX_SPAN_S:   # the grid would take memory without bound
+        raise ValueError(f"commands and responses span {t1 - t0:.0f} s, over {MAX_SPAN_S:g} s "
+                         f"(an identification run takes minutes: a time stamp far off?)")
     grid = np.arange(t0, t1, dt)
     ic = np.searchsorted(ct, grid, side="right") - 1
     ir = np.searchsorted(rt, grid, side="right") - 1

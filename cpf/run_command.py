@@ -77,15 +77,18 @@ def run_command(args) -> int:
     hook = sys.unraisablehook
     try:
         return _run(args)
-    except KeyboardInterrupt:   # before the run's own handling began (the loading, the checks)
-        print("cpf: interrupted before the run started", file=sys.stderr)
+    except KeyboardInterrupt:   # outside the run's own handling: loading, checks, outputs
+        out = _STOP["out"]
+        print("cpf: interrupted before the run started" if out is None else
+              f"cpf: interrupted; what was written is in {out}",
+              file=sys.stderr)
         return 128 + _STOP["signum"]
     finally:
         for n, handler in saved.items():
             signal.signal(n, handler)
         sys.unraisablehook = hook
         STOPS["signum"], STOPS["handled"] = None, False
-        _STOP["signum"] = signal.SIGINT
+        _STOP["signum"], _STOP["out"] = signal.SIGINT, None
 
 
 def _run(args) -> int:
@@ -111,6 +114,7 @@ def _run(args) -> int:
     check_secret_files(loaded)   # keys and credentials: exit 2 before anything is written
     out = prepare_out_dir(args.out if args.out is not None else default_out_dir(loaded),
                           args.overwrite)
+    _STOP["out"] = out
     show = not args.quiet and sys.stderr.isatty()
     if show and args.mode != "inprocess":
         print(f"cpf: running {scn.run.name} in {args.mode} mode "
@@ -173,7 +177,8 @@ def cap_warning(loaded, metrics: dict) -> str | None:
             "current and the vehicles' speed")
 
 
-_STOP = {"signum": signal.SIGINT}   # what interrupted the run: its exit status is 128 + it
+# what interrupted the run (its exit status is 128 + it), and its directory once made
+_STOP = {"signum": signal.SIGINT, "out": None}
 
 
 def _interrupt(signum, frame):

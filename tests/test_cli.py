@@ -137,6 +137,26 @@ def test_bad_out_paths_exit_2_with_a_message(tmp_path, capsys):
     assert a_file.read_text() == "x"
 
 
+def test_a_stop_while_a_completed_run_writes_its_outputs_names_its_directory(
+        tmp_path, monkeypatch, capsys):
+    """Ctrl-C after the run, as its outputs are written: 130, and the message says where
+    they are, not that the run never started; a stop in the loading still says that."""
+    import cpf.run_command as run_command
+
+    def interrupted(*_args):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(run_command, "write_outputs", interrupted)
+    out = tmp_path / "run"
+    assert main(["run", str(PAPER / "strategy2-event.toml"), "--out", str(out), "--mode",
+                 "inprocess", "--duration", "2", "--quiet", "--no-plots"]) == 130
+    assert f"interrupted; what was written is in {out}" in capsys.readouterr().err
+    monkeypatch.setattr(run_command, "load_scenario", interrupted)
+    assert main(["run", str(PAPER / "strategy2-event.toml"), "--out", str(tmp_path / "r2"),
+                 "--quiet"]) == 130
+    assert "interrupted before the run started" in capsys.readouterr().err
+    assert not (tmp_path / "r2").exists()
+
+
 def test_an_interrupted_inprocess_run_keeps_what_it_recorded(tmp_path, monkeypatch):
     import sil.runner.inprocess as inprocess
     calls = {"n": 0}

@@ -12,15 +12,29 @@ from __future__ import annotations
 LOSS_CAUSES = ("collided", "snr", "half_duplex", "replaced")
 
 
+def clipped(intervals, t_end: int) -> list[tuple[int, int]]:
+    """``intervals`` [(begin, end)] cut to [0, t_end]; the empty ones left out."""
+    return [(max(b, 0), min(e, t_end)) for b, e in intervals if min(e, t_end) > max(b, 0)]
+
+
+def merged(intervals) -> list[tuple[int, int]]:
+    """The union of ``intervals`` as a sorted list of disjoint intervals."""
+    out: list[list[int]] = []
+    for b, e in sorted(intervals):
+        if out and b <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], e)
+        else:
+            out.append([b, e])
+    return [(b, e) for b, e in out]
+
+
+def measure(disjoint) -> int:
+    return sum(e - b for b, e in disjoint)
+
+
 def union_measure(intervals, t_end: int) -> int:
     """Measure of the union of ``intervals`` [(begin, end)] clipped to [0, t_end]."""
-    total, reach = 0, 0
-    for begin, end in sorted(intervals):
-        begin, end = max(begin, reach, 0), min(end, t_end)
-        if end > begin:
-            total += end - begin
-            reach = end
-    return total
+    return measure(merged(clipped(intervals, t_end)))
 
 
 def intersection(a, b) -> list[tuple[int, int]]:
@@ -69,10 +83,10 @@ class Accounting:
         # launch one: it is on the air after the run, like its airtime)
         sent = {i: sum(start < span for start, _ in self.tx[i]) for i in self.ids}
         for i in self.ids:
-            tx_us = union_measure(self.tx[i], span)
-            heard = [(max(b, 0), min(e, span)) for b, e in self.rx[i] if min(e, span) > max(b, 0)]
-            rx_us = union_measure(heard, span) - union_measure(
-                intersection(_merged(heard), _merged(self.tx[i])), span)
+            tx = merged(clipped(self.tx[i], span))
+            heard = merged(clipped(self.rx[i], span))
+            tx_us = measure(tx)
+            rx_us = measure(heard) - measure(intersection(heard, tx))   # half duplex
             idle_us = max(0, span - tx_us - rx_us)
             tx_total += tx_us
             per[i] = {"frames_sent": sent[i], "frames_replaced": self.replacements[i],
@@ -92,12 +106,3 @@ class Accounting:
                 "frames_replaced": sum(self.replacements.values()),
                 "losses": losses, "per_vehicle": {str(i): p for i, p in per.items()}}
 
-
-def _merged(intervals) -> list[tuple[int, int]]:
-    out: list[list[int]] = []
-    for b, e in sorted(intervals):
-        if out and b <= out[-1][1]:
-            out[-1][1] = max(out[-1][1], e)
-        else:
-            out.append([b, e])
-    return [tuple(x) for x in out]

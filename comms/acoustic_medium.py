@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from comms import acoustic_physics as phys
 from comms.acoustic_accounting import Accounting
 from comms.acoustic_frames import decode_frame, encode_frame, frame_bytes
-from comms.channel import Channel, LedgerRecord
+from comms.channel import Channel
 from comms.messages import ACK, STATE, decode, encode
 from comms.modem_profiles import ModemProfile
 
@@ -124,19 +124,8 @@ class AcousticMedium(Channel):
         queued at ``t_ref_us`` (the send stamp; real time: the router's clock)."""
         ref = t_send_us if t_ref_us is None else t_ref_us
         ref = max(ref, self.released_us)   # real time: never before what is decided
-        allowed = self.recipients.get(sender, ())
-        targets = allowed if dst == 0 else (dst,)
         t_send = t_send_us * 1e-6
-        records = []
-        for to in targets:
-            rec = LedgerRecord(sender, to, seq, kind, t_send, math.nan)
-            self.ledger.append(rec)
-            self._fates["submitted"] += 1
-            if to in allowed:
-                records.append(rec)
-            else:
-                rec.fate = "dropped:not_neighbour"
-                self._fates["dropped"] += 1
+        records = self._open_records(sender, seq, kind, t_send_us, dst)
         self._launch_until(sender, ref)
         if not records:
             return          # no recipient: the modem sends nothing

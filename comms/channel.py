@@ -67,6 +67,24 @@ class Channel:
         (xa, ya), (xb, yb) = pos[src], pos[dst]
         return math.hypot(xa - xb, ya - yb)
 
+    def _open_records(self, sender: int, seq: int, kind: int, t_send_us: int,
+                      dst: int) -> list[LedgerRecord]:
+        """A ledger record per copy of a message (``dst`` = 0: one per neighbour), each
+        counted submitted; one for a vehicle that is not a neighbour is dropped at once.
+        The neighbours' records, in order, their fates still to decide."""
+        allowed = self.recipients.get(sender, ())
+        out = []
+        for to in (allowed if dst == 0 else (dst,)):
+            rec = LedgerRecord(sender, to, seq, kind, t_send_us * 1e-6, math.nan)
+            self.ledger.append(rec)
+            self._fates["submitted"] += 1
+            if to in allowed:
+                out.append(rec)
+            else:
+                rec.fate = "dropped:not_neighbour"
+                self._fates["dropped"] += 1
+        return out
+
     def submit(self, sender: int, seq: int, kind: int, t_send_us: int, payload: bytes,
                t_ref_us: int | None = None, dst: int = 0) -> None:
         """Decide the fate of a copy of ``payload`` for each recipient of ``sender``
@@ -76,17 +94,9 @@ class Channel:
         time, the router's own clock at receipt.
         """
         ref = t_send_us if t_ref_us is None else t_ref_us
-        allowed = self.recipients.get(sender, ())
-        targets = allowed if dst == 0 else (dst,)
         t_send = t_send_us * 1e-6
-        for to in targets:
-            rec = LedgerRecord(sender, to, seq, kind, t_send, math.nan)
-            self.ledger.append(rec)
-            self._fates["submitted"] += 1
-            if to not in allowed:
-                rec.fate = "dropped:not_neighbour"
-                self._fates["dropped"] += 1
-                continue
+        for rec in self._open_records(sender, seq, kind, t_send_us, dst):
+            to = rec.dst
             link = self.links.get((sender, to))
             reason, delay_s = (None, 0.0) if link is None else \
                 link.decide(t_send, self._range(sender, to, t_send) if self.positions else math.nan)

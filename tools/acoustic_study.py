@@ -39,6 +39,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from autopilot.core.coordinator import ESTIMATORS  # noqa: E402
+from comms.acoustic_frames import COMPACT_SIZE  # noqa: E402 - the compact frame's bytes
 from tools.epsilon_tradeoff import add_study_arguments, period_ticks, write_csv  # noqa: E402
 from tools.estimator_table import PAPER, fleet_file, run_all, simulate_metrics  # noqa: E402
 
@@ -56,7 +57,6 @@ MEDIA = {"s2c-tdma-1s": ("s2c_r_18_34", "tdma", 1.0, 0.5),
 QUICK_MEDIA = ("s2c-tdma-1s", "s2c-tdma-4s")
 DELAY_MEDIA = ("fsk-tdma-4s", "s2c-tdma-1s")
 PROTOCOLS = ("naive", "handshake", "taumax")
-FRAME_BYTES = 18             # the compact encoding: runtime/config_acoustic.FRAME_BYTES
 RANGES_M = tuple(10 ** (1 + 3.5 * i / 299) for i in range(300))   # 10 m .. 31.6 km
 RUN_KEYS = ("broadcasts_total", "coordination_error_final", "formation_error_rms_m",
             "formation_error_final_m", "estimator_desync_max", "estimator_desync_p99")
@@ -137,7 +137,7 @@ def first_specs(scns, media, estimators, seeds, base) -> list[tuple]:
                       f"coordination.estimator={estimators[0]}"]) for s in seeds]
             if sc != "paper" or md not in DELAY_MEDIA:
                 continue
-            air = AcousticCfg(modem=MEDIA[md][0]).profile().airtime_s(FRAME_BYTES)
+            air = AcousticCfg(modem=MEDIA[md][0]).profile().airtime_s(COMPACT_SIZE)
             for p in PROTOCOLS:
                 variants = [("paper", None)] + ([] if p == "naive" else
                                                 [("tdma", cycle_s(md, n))])

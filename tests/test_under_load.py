@@ -20,6 +20,13 @@ def _spinners() -> int:
                for line in out.splitlines())
 
 
+def _spinners_reach(pred, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not pred(_spinners()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return pred(_spinners())
+
+
 def test_the_command_competes_with_busy_processes_and_they_are_gone_after():
     before = _spinners()
     # a command that spins 1 s of wall time gets well under 1 s of CPU beside 4 spinners
@@ -59,19 +66,13 @@ def test_a_stopped_tool_stops_its_command_and_its_busy_processes():
     tool = subprocess.Popen([*TOOL, "--busy", "2", "--", sys.executable, "-c",
                              "import time; time.sleep(60)"], stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 20.0
-        while _spinners() < before + 2 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert _spinners() >= before + 2
+        assert _spinners_reach(lambda n: n >= before + 2, 20.0)
         tool.terminate()
         assert tool.wait(timeout=30) == 143
     finally:
         if tool.poll() is None:
             tool.kill()
-    deadline = time.monotonic() + 10.0
-    while _spinners() > before and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert _spinners() <= before
+    assert _spinners_reach(lambda n: n <= before, 10.0)
     out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert "time.sleep(60)" not in out   # the command is gone too
 
@@ -81,15 +82,10 @@ def test_busy_processes_end_with_a_tool_that_is_killed():
     tool = subprocess.Popen([*TOOL, "--busy", "2", "--", sys.executable, "-c",
                              "import time; time.sleep(3)"])
     try:
-        deadline = time.monotonic() + 20.0
-        while _spinners() < before + 2 and time.monotonic() < deadline:
-            time.sleep(0.1)
+        assert _spinners_reach(lambda n: n >= before + 2, 20.0)
         tool.kill()   # no clean-up of its own: the kernel's parent-death signal ends them
         tool.wait(timeout=30)
     finally:
         if tool.poll() is None:
             tool.kill()
-    deadline = time.monotonic() + 10.0
-    while _spinners() > before and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert _spinners() <= before
+    assert _spinners_reach(lambda n: n <= before, 10.0)
